@@ -137,6 +137,18 @@ class OffPolicyAgent(nn.Module):
         losses = losses.detach()
         return losses.update(aux) if aux is not None else losses
 
+    @torch.no_grad()
+    def critic_estimate(self, td: TensorDictBase) -> torch.Tensor:
+        """Q(s, a) of the (first) critic for the transitions in ``td``."""
+        loss = self.loss
+        if isinstance(loss, DDPGLoss):
+            net, params = loss.value_network, loss.value_network_params
+        else:  # SAC and TD3 hold the twin critics' parameters stacked
+            net, params = loss.qvalue_network, loss.qvalue_network_params[0]
+        with params.to_module(net):
+            out = net(td.select(*net.in_keys).clone())
+        return out.get(net.out_keys[0])
+
     # checkpointing: networks (held by the loss, incl. targets), optimizers, counter
     def state_dict_full(self) -> dict:
         state = {"loss": self.loss.state_dict(),

@@ -226,6 +226,13 @@ def train_variants(cfg: Mapping) -> dict:
     into ``run_dir/<name>/seed_<k>``; writes ``summary.json``."""
     cfg = to_dict(cfg)
     variants = cfg.pop("variants")
+    only = cfg.pop("only", None)  # run a subset: only=[td3,dr_td3_q_only]
+    if only:
+        unknown = set(only) - set(variants)
+        if unknown:
+            raise ValueError(f"only= names unknown variants {sorted(unknown)}; "
+                             f"known: {sorted(variants)}")
+        variants = {name: variants[name] for name in only}
     run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
                               bool(cfg.get("resume", False)))
     configs = {name: {**cfg, "agent": {**cfg["agent"], **(over or {})}}

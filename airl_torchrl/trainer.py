@@ -54,6 +54,7 @@ class TrainerConfig:
     frames_per_batch: int = 1
     progress: bool = True
     save_buffer: bool = True  # checkpoints carry the replay buffer, so a run can resume
+    eval_critic: bool = False  # also log the critic's error against Monte-Carlo returns
 
     def __post_init__(self):
         for name in ("total_steps", "batch_size", "buffer_size", "eval_every", "eval_episodes",
@@ -145,8 +146,10 @@ class Trainer:
 
     # ------------------------------------------------------------------ eval / ckpt
     def evaluate(self) -> dict:
+        critic = self.agent.critic_estimate if self.cfg.eval_critic else None
+        gamma = self.agent.config.gamma if self.agent.config is not None else 0.99
         metrics = evaluate(self.eval_env, self.agent.policy_eval, self.cfg.eval_episodes,
-                           extra_rewards=self.extra_eval_rewards)
+                           extra_rewards=self.extra_eval_rewards, critic=critic, gamma=gamma)
         metrics["episodes"] = self.episodes
         self.eval_history.append({"step": self.env_steps, **metrics})
         if self.logger is not None:

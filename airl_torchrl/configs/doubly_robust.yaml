@@ -20,6 +20,7 @@ trainer:
   batch_size: 100
   warmup_steps: 10000
   total_steps: 1000000
+  eval_critic: true  # also the critic's error against Monte-Carlo returns (4.4's question)
 seeds: [0, 1, 2, 3, 4]
 # name -> agent overrides; every variant runs every seed
 variants:
@@ -29,6 +30,7 @@ variants:
   ddpg: {algorithm: ddpg, actor_every: 1, doubly_robust: null}
   dr_ddpg_advantage: {algorithm: ddpg, actor_every: 1, doubly_robust: advantage}
   dr_ddpg_q_only: {algorithm: ddpg, actor_every: 1, doubly_robust: q_only}
+only: null  # a subset of the variants' names, e.g. only=[td3,dr_td3_q_only]
 logger:
   group: doubly_robust
 run_dir: runs/doubly_robust/${env.id}
