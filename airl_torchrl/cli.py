@@ -1,27 +1,57 @@
 """``airl-torchrl``: the command-line entry point.
 
     airl-torchrl experts [hydra overrides...]      train experts + collect demonstrations
+    airl-torchrl imitate [--config-name dac] [overrides...]   off-policy AIRL (default) or DAC
+    airl-torchrl transfer [overrides...]           imitation -> transfer with the learned reward
     airl-torchrl demos --env ID --expert PATH ...  collect demonstrations from saved experts
     airl-torchrl evaluate --env ID --policy PATH   evaluate a saved policy
     airl-torchrl export-policy --checkpoint C --out P   a policy artifact from a checkpoint
     airl-torchrl artifacts                         list the shipped experts and datasets
     airl-torchrl plot --runs LABEL=GLOB ... --out F.png   curves (mean +- std over seeds) + table
+
+Errors in the input (a bad override, config, path or value) print one line and exit with
+status 2; set AIRL_TORCHRL_TRACEBACK=1 to see the traceback.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 CONFIG_MODULE = "airl_torchrl.configs"
 
 
-def compose(config_name: str, overrides: list[str]):
+def config_names() -> list[str]:
+    """The configs shipped in ``airl_torchrl/configs`` (one per recipe, plus quickstart)."""
+    from importlib.resources import files
+
+    return sorted(p.name[:-5] for p in files(CONFIG_MODULE).iterdir() if p.name.endswith(".yaml"))
+
+
+def compose(config_name: str, overrides: list[str], needs: str | None = None):
+    """The config ``config_name`` with hydra ``overrides``; ``needs``: a section it must have."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_module
 
+    if config_name not in config_names():
+        raise ValueError(f"unknown config {config_name!r}; choose from {', '.join(config_names())}")
     with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
-        return hydra_compose(config_name=config_name, overrides=overrides)
+        cfg = hydra_compose(config_name=config_name, overrides=overrides)
+    if needs is not None and needs not in cfg:
+        raise ValueError(f"config {config_name!r} has no {needs!r} section")
+    return cfg
+
+
+def _run_config(args, needs: str, run) -> dict | None:
+    """Compose the subcommand's config; print it (``--print-config``) or run it."""
+    cfg = compose(args.config_name, args.overrides, needs=needs)
+    if args.print_config:
+        from omegaconf import OmegaConf
+
+        print(OmegaConf.to_yaml(cfg, resolve=True), end="")
+        return None
+    return run(cfg)
 
 
 def _experts(args) -> int:
@@ -29,6 +59,27 @@ def _experts(args) -> int:
 
     summary = train_experts(compose(args.config_name, args.overrides))
     print(json.dumps({k: summary[k] for k in ("env_id", "experts", "seeds")}, indent=2))
+    return 0
+
+
+def _imitate(args) -> int:
+    from airl_torchrl.imitation import train_imitation
+
+    summary = _run_config(args, "discriminator", train_imitation)
+    if summary is not None:
+        print(json.dumps({"env_id": summary["env_id"], "run_dir": summary["config"]["run_dir"],
+                          "seeds": summary["seeds"]}, indent=2))
+    return 0
+
+
+def _transfer(args) -> int:
+    from airl_torchrl.transfer import run_transfer
+
+    summary = _run_config(args, "transfer", run_transfer)
+    if summary is not None:
+        keys = ("source", "target", "expert_return_target", "seeds")
+        print(json.dumps({"run_dir": summary["config"]["run_dir"], **{k: summary[k] for k in keys}},
+                         indent=2))
     return 0
 
 
@@ -110,6 +161,25 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("overrides", nargs="*", help="hydra overrides, e.g. env.id=Hopper-v5 seeds=[0,1]")
     e.set_defaults(func=_experts)
 
+    for name, func, config, short, what in [
+            ("imitate", _imitate, "off_policy_airl", "off-policy AIRL or DAC from demonstrations",
+             "Off-policy AIRL (thesis chapter 3, Algorithm 1) or DAC (--config-name dac) from "
+             "demonstrations, as recipes/ch3_off_policy_airl.py and recipes/ch3_dac.py."),
+            ("transfer", _transfer, "transfer", "transfer a learned reward to another env",
+             "Off-policy AIRL on env.id (skipped when transfer.reward is given), then SAC or "
+             "SAC-MCP on transfer.env_id with the learned reward (thesis chapter 5), as "
+             "recipes/ch5_transfer.py.")]:
+        s = sub.add_parser(name, help=short, description=what,
+                           epilog=f"Every value of airl_torchrl/configs/{config}.yaml can be "
+                                  "overridden, e.g. env.id=PointMazeLeft-v0 seeds=[0,1,2] "
+                                  "trainer.total_steps=40000 run_dir=runs/mine; see --print-config.")
+        s.add_argument("--config-name", default=config,
+                       help=f"config in airl_torchrl/configs (default: {config})")
+        s.add_argument("--print-config", action="store_true",
+                       help="print the composed config and exit without training")
+        s.add_argument("overrides", nargs="*", help="hydra overrides KEY=VALUE")
+        s.set_defaults(func=func)
+
     d = sub.add_parser("demos", help="collect a demonstration dataset from saved expert policies")
     d.add_argument("--env", required=True)
     d.add_argument("--expert", required=True, nargs="+", help="policy artifact(s) (expert.pt)")
@@ -148,9 +218,42 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run a subcommand; errors propagate (for programs and tests)."""
     args = build_parser().parse_args(argv)
     return args.func(args)
 
 
+def input_errors() -> tuple[type[BaseException], ...]:
+    """What a wrong input raises: shown as one line by :func:`console`, not as a traceback."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    return (ValueError, KeyError, OSError, RuntimeError, HydraException, OmegaConfBaseException)
+
+
+def one_line(err: BaseException) -> str:
+    from hydra.errors import OverrideParseException
+
+    if isinstance(err, OverrideParseException):
+        return f"bad override {err.override!r}: {one_line(Exception(err.message))}"
+    lines = [ln.strip() for ln in str(err).splitlines()
+             if ln.strip() and not ln.strip().startswith("See https://hydra.cc")]
+    return " ".join(lines) or type(err).__name__
+
+
+def console(argv: list[str] | None = None) -> int:
+    """The ``airl-torchrl`` command: :func:`main`, with input errors as one line and status 2."""
+    try:
+        return main(argv)
+    except KeyboardInterrupt:
+        print("airl-torchrl: interrupted", file=sys.stderr)
+        return 130
+    except input_errors() as err:
+        if os.environ.get("AIRL_TORCHRL_TRACEBACK"):
+            raise
+        print(f"airl-torchrl: error: {one_line(err)}", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

@@ -219,10 +219,11 @@ def train_imitation(cfg: Mapping) -> dict:
     """Run off-policy AIRL or DAC for each seed of ``cfg``; save each run's reward artifact."""
     import json
 
-    from airl_torchrl.experiment import command_line, prepare_run_dir, to_dict
+    from airl_torchrl.experiment import command_line, prepare_run_dir, to_dict, validate_rl_config
 
     cfg = to_dict(cfg)
-    discriminator_config(cfg["discriminator"])  # fail early on a bad config
+    validate_rl_config(cfg)  # fail early on a bad config, before the run folder is made
+    discriminator_config(cfg["discriminator"])
     run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
                               bool(cfg.get("resume", False)))
     results = []

@@ -16,7 +16,7 @@ from typing import Mapping
 
 from airl_torchrl.agents import load_policy
 from airl_torchrl.artifacts import expert_path
-from airl_torchrl.envs import make_env
+from airl_torchrl.envs import check_env_id, make_env
 from airl_torchrl.evaluation import evaluate
 from airl_torchrl.imitation import (
     build_imitation_run,
@@ -100,10 +100,12 @@ def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_
 
 def run_transfer(cfg: Mapping) -> dict:
     """Imitation stage (unless ``transfer.reward`` is given) then transfer stage, per seed."""
-    from airl_torchrl.experiment import command_line, prepare_run_dir, to_dict
+    from airl_torchrl.experiment import command_line, prepare_run_dir, to_dict, validate_rl_config
 
     cfg = to_dict(cfg)
-    check_transfer_config(cfg)  # before the imitation stage spends its budget
+    validate_rl_config(cfg)  # all checks before the run folder is made and the imitation
+    check_transfer_config(cfg)  # stage spends its budget
+    check_env_id(cfg["transfer"]["env_id"])
     t = cfg["transfer"]
     run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
                               bool(cfg.get("resume", False)))

@@ -1,0 +1,92 @@
+"""The airl-torchrl command: help of every subcommand, one-line errors for bad input, and the
+imitate / transfer subcommands at a tiny budget."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from airl_torchrl.artifacts import reward_path
+from airl_torchrl.cli import build_parser, console, main
+
+TINY = ["trainer.total_steps=200", "trainer.warmup_steps=100", "trainer.eval_every=100",
+        "trainer.eval_episodes=1", "trainer.batch_size=32", "trainer.progress=false",
+        "discriminator.batch_size=32", "discriminator.hidden=[16]", "agent.hidden=[16,16]",
+        "demos.n_trajectories=2", "logger.wandb=false", "threads=1"]
+
+
+def last_json(out: str) -> dict:
+    """The JSON summary a subcommand prints last (after the training log lines)."""
+    start = out.rfind("\n{\n")
+    return json.loads(out[start + 1:] if start >= 0 else out)
+
+
+def subcommands() -> list[str]:
+    parser = build_parser()
+    return sorted(next(a for a in parser._subparsers._group_actions).choices)
+
+
+def test_imitate_and_transfer_are_subcommands():
+    assert {"imitate", "transfer", "experts", "plot"} <= set(subcommands())
+
+
+@pytest.mark.parametrize("command", subcommands())
+def test_every_subcommand_has_help(command, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main([command, "--help"])
+    assert exit_.value.code == 0
+    assert f"usage: airl-torchrl {command}" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["imitate", "trainer.nosuch=1"], "Could not override 'trainer.nosuch'"),
+    (["imitate", "seeds=[0"], "bad override 'seeds=[0'"),
+    (["imitate", "--config-name", "nosuch"], "choose from dac, "),
+    (["imitate", "--config-name", "experts"], "has no 'discriminator' section"),
+    (["imitate", "env.id=NoSuchEnv-v9"], "unknown env id 'NoSuchEnv-v9'"),
+    (["imitate", "discriminator.method=gail"], "discriminator.method must be one of"),
+    (["transfer", "+transfer.nosuch=1"], "unknown transfer options ['nosuch']"),
+    (["transfer", "transfer.env_id=NoSuchEnv-v9"], "unknown env id 'NoSuchEnv-v9'"),
+])
+def test_bad_input_is_one_line_and_a_nonzero_exit(argv, says, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert console([*argv, f"run_dir={run}", *TINY[:1]]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("airl-torchrl: error: ") and says in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not run.exists()  # refused before a run folder was made
+
+
+def test_the_console_script_prints_no_traceback():
+    out = subprocess.run([sys.executable, "-m", "airl_torchrl.cli", "imitate", "trainer.nosuch=1"],
+                         capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith("airl-torchrl: error: Could not override")
+
+
+def test_print_config_shows_the_composed_config_without_training(capsys):
+    assert console(["imitate", "--config-name", "dac", "--print-config", "seeds=[3]"]) == 0
+    out = capsys.readouterr().out
+    assert "method: dac" in out and "algorithm: td3" in out and "- 3" in out
+
+
+@pytest.mark.parametrize("config_name", ["off_policy_airl", "dac"])
+def test_imitate_trains_a_few_hundred_steps(config_name, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert console(["imitate", "--config-name", config_name, f"run_dir={run}", *TINY]) == 0
+    printed = last_json(capsys.readouterr().out)
+    assert printed["run_dir"] == str(run) and printed["seeds"][0]["env_steps"] == 200
+    assert (run / "seed_0" / "eval.csv").is_file() and (run / "seed_0" / "policy.pt").is_file()
+    assert (run / "seed_0" / "reward.pt").is_file() == (config_name == "off_policy_airl")
+
+
+def test_transfer_runs_from_the_shipped_reward(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert console(["transfer", f"transfer.reward={reward_path('PointMazeLeft-v0')}",
+                    f"run_dir={run}", *TINY]) == 0
+    printed = last_json(capsys.readouterr().out)
+    assert printed["target"] == "PointMazeRight-v0" and printed["seeds"][0]["env_steps"] == 200
+    assert (run / "seed_0" / "transfer" / "eval.csv").is_file()
+    assert not (run / "seed_0" / "imitation").exists()  # the reward was given
