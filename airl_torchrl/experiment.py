@@ -46,6 +46,22 @@ def command_line() -> str:
     return " ".join(shlex.quote(a) for a in sys.argv)
 
 
+def job_config(cfg: Any) -> Any:
+    """The config a recipe runs. In a hydra multirun (``-m``) every job writes into its own
+    folder, ``${hydra.sweep.dir}/<job number>``, which becomes its ``run_dir``; elsewhere (a
+    single run, the CLI, a wandb agent) ``cfg`` is returned as it is."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    if not HydraConfig.initialized() or HydraConfig.get().mode != RunMode.MULTIRUN:
+        return cfg
+    hydra_cfg = HydraConfig.get()
+    if any(o.lstrip("+~").split("=", 1)[0] == "run_dir" for o in hydra_cfg.overrides.task):
+        raise ValueError("in a multirun (-m) each job's run_dir is its folder under "
+                         "hydra.sweep.dir: pass hydra.sweep.dir=... instead of run_dir=...")
+    return {**to_dict(cfg), "run_dir": hydra_cfg.runtime.output_dir}
+
+
 RUN_MARKERS = ("summary.json", "checkpoint.pt", "eval.csv", "metadata.json")
 
 

@@ -9,6 +9,12 @@ from pathlib import Path
 from typing import Any, Mapping
 
 
+def wandb_mode() -> str:
+    """``WANDB_MODE`` when set; else offline (never reach a server by default), except under a
+    W&B sweep agent (it sets ``WANDB_SWEEP_ID``), whose runs report to the sweep's server."""
+    return os.environ.get("WANDB_MODE") or ("online" if os.environ.get("WANDB_SWEEP_ID") else "offline")
+
+
 class RunLogger:
     def __init__(self, run_dir: str | os.PathLike, config: Mapping[str, Any] | None = None,
                  use_wandb: bool = True, project: str = "airl_torchrl", name: str | None = None,
@@ -22,7 +28,7 @@ class RunLogger:
         if config is not None:
             (self.run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
         if use_wandb:
-            os.environ.setdefault("WANDB_MODE", "offline")  # never reach a server by default
+            os.environ.setdefault("WANDB_MODE", wandb_mode())
             os.environ.setdefault("WANDB_SILENT", "true")
             import wandb
 

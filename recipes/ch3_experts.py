@@ -10,12 +10,12 @@ Every value of airl_torchrl/configs/experts.yaml can be overridden on the comman
 """
 import hydra
 
-from airl_torchrl.experiment import train_experts
+from airl_torchrl.experiment import job_config, train_experts
 
 
 @hydra.main(config_path="pkg://airl_torchrl.configs", config_name="experts", version_base="1.3")
 def main(cfg):
-    train_experts(cfg)
+    train_experts(job_config(cfg))
 
 
 if __name__ == "__main__":

@@ -8,12 +8,13 @@ learned reward r_psi as an artifact for transfer (recipes/ch5_transfer.py).
 """
 import hydra
 
+from airl_torchrl.experiment import job_config
 from airl_torchrl.imitation import train_imitation
 
 
 @hydra.main(config_path="pkg://airl_torchrl.configs", config_name="off_policy_airl", version_base="1.3")
 def main(cfg):
-    train_imitation(cfg)
+    train_imitation(job_config(cfg))
 
 
 if __name__ == "__main__":

@@ -7,12 +7,12 @@ Writes runs/doubly_robust/<env>/<variant>/seed_<k>/eval.csv and a summary.json.
 """
 import hydra
 
-from airl_torchrl.experiment import train_variants
+from airl_torchrl.experiment import job_config, train_variants
 
 
 @hydra.main(config_path="pkg://airl_torchrl.configs", config_name="doubly_robust", version_base="1.3")
 def main(cfg):
-    train_variants(cfg)
+    train_variants(job_config(cfg))
 
 
 if __name__ == "__main__":

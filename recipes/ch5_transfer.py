@@ -9,12 +9,13 @@ stage alone from a given reward artifact.
 """
 import hydra
 
+from airl_torchrl.experiment import job_config
 from airl_torchrl.transfer import run_transfer
 
 
 @hydra.main(config_path="pkg://airl_torchrl.configs", config_name="transfer", version_base="1.3")
 def main(cfg):
-    run_transfer(cfg)
+    run_transfer(job_config(cfg))
 
 
 if __name__ == "__main__":

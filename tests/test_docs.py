@@ -24,3 +24,65 @@ def test_recipes_named_in_docs_exist():
     for doc in [ROOT / "README.md", *(ROOT / "docs").glob("*.md")]:
         for script in re.findall(r"recipes/([a-z0-9_]+\.py)", doc.read_text()):
             assert (ROOT / "recipes" / script).is_file(), (doc.name, script)
+
+
+# ------------------------------------------------------------- documented recipe commands compose
+def documented_commands():
+    """(doc, command) for every recipe / ``airl-torchrl imitate|transfer|experts`` command in
+    the ```bash blocks of README.md and docs/*.md."""
+    for doc in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for block in re.findall(r"```bash\n(.*?)```", doc.read_text(), re.S):
+            for line in block.replace("\\\n", " ").splitlines():
+                line = line.strip()
+                if re.match(r"(python (\.\./)?recipes/ch\w+\.py|airl-torchrl (imitate|transfer|experts))\b", line):
+                    yield doc.name, line
+
+
+def command_config(command: str) -> tuple[str, list[str]]:
+    """The config name and the hydra overrides (hydra's own settings dropped) of a command."""
+    import shlex
+
+    words = shlex.split(command, comments=True)
+    if words[0] == "python":
+        script = (ROOT / "recipes" / Path(words[1]).name).read_text()
+        name = re.search(r'config_name="(\w+)"', script).group(1)
+    else:
+        name = {"imitate": "off_policy_airl", "transfer": "transfer", "experts": "experts"}[words[1]]
+    args, overrides = words[2:], []
+    while args:
+        word = args.pop(0)
+        if word in ("--config-name", "-cn"):
+            name = args.pop(0)
+        elif word not in ("-m", "--multirun", "--print-config"):
+            overrides.append(word)
+    return name, overrides
+
+
+def test_documented_recipe_commands_compose_into_valid_configs():
+    import itertools
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from airl_torchrl.cli import compose
+    from airl_torchrl.experiment import to_dict, validate_rl_config
+    from airl_torchrl.imitation import discriminator_config
+    from airl_torchrl.transfer import check_transfer_config
+
+    parser = OverridesParser.create()
+    commands = list(documented_commands())
+    assert len(commands) > 20
+    for doc, command in commands:
+        name, words = command_config(command)
+        parsed = [o for o in parser.parse_overrides(words) if not o.is_hydra_override()]
+        choices = [[f"{o.input_line.split('=', 1)[0]}={v}" for v in o.sweep_string_iterator()]
+                   if o.is_sweep_override() else [o.input_line] for o in parsed]
+        for overrides in itertools.product(*choices):
+            try:
+                cfg = to_dict(compose(name, list(overrides)))
+                validate_rl_config(cfg)
+                if "discriminator" in cfg:
+                    discriminator_config(cfg["discriminator"])
+                if "transfer" in cfg:
+                    check_transfer_config(cfg)
+            except Exception as err:  # noqa: BLE001 - name the command that is wrong
+                raise AssertionError(f"{doc}: {command!r} ({list(overrides)}): {err}") from err

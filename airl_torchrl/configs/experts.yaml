@@ -2,6 +2,9 @@
 # The thesis' experts: SAC with learned temperature (fixed 0.2 is `agent.learn_alpha=false`),
 # 10 seeds x 1e6 steps, 50 trajectories from the 5 best. Defaults here are that recipe; the
 # shipped experts used shorter budgets on a 2-core CPU (see docs/experts.md for the commands).
+defaults:
+  - override hydra/launcher: local   # multirun (-m): local parallel processes; or slurm, basic
+  - _self_
 env:
   id: PointMazeLeft-v0
   device: cpu
@@ -59,6 +62,9 @@ run_dir: runs/experts/${env.id}
 hydra:
   run:
     dir: ${run_dir}
+  sweep:                  # multirun: each job's run_dir is its folder ${hydra.sweep.dir}/<job number>
+    dir: runs/multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
   output_subdir: null
   job:
     chdir: false

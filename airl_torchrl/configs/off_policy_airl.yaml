@@ -1,6 +1,9 @@
 # Off-policy AIRL (thesis chapter 3, Algorithm 1): AIRL discriminator, SAC generator,
 # absorbing states, gradient penalty. Thesis: Adam 1e-3 for every network, actor updated every
 # second critic update (3.2.2), evaluation every 5000 steps over 10 episodes.
+defaults:
+  - override hydra/launcher: local   # multirun (-m): local parallel processes; or slurm, basic
+  - _self_
 env:
   id: PointMazeLeft-v0
   device: cpu
@@ -59,6 +62,9 @@ run_dir: runs/off_policy_airl/${env.id}
 hydra:
   run:
     dir: ${run_dir}
+  sweep:                  # multirun: each job's run_dir is its folder ${hydra.sweep.dir}/<job number>
+    dir: runs/multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
   output_subdir: null
   job:
     chdir: false
