@@ -35,6 +35,8 @@ def main(argv=None) -> dict:
     p.add_argument("--hidden", type=int, default=256, help="units of SAC's two hidden layers")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
+    if args.steps <= max(args.warmup, args.batch_size):
+        p.error("--steps must exceed --warmup and --batch-size (updates start after both)")
     torch.manual_seed(args.seed)
 
     # env and expert data: the shipped demonstrations as a TorchRL replay buffer

@@ -86,3 +86,14 @@ def test_documented_recipe_commands_compose_into_valid_configs():
                     check_transfer_config(cfg)
             except Exception as err:  # noqa: BLE001 - name the command that is wrong
                 raise AssertionError(f"{doc}: {command!r} ({list(overrides)}): {err}") from err
+
+
+def test_composition_walkthrough_quotes_the_example_as_it_is():
+    doc = (ROOT / "docs" / "composition.md").read_text()
+    example = (ROOT / "examples" / "compose_airl_sac.py").read_text()
+    excerpts = re.findall(r"```python\n(.*?)```", doc, re.S)
+    assert len(excerpts) >= 5
+    for excerpt in excerpts:
+        assert excerpt in example, excerpt
+    for command in re.findall(r"^python (examples/\S+\.py)", doc, re.M):
+        assert (ROOT / command).is_file(), command
