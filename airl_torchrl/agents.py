@@ -16,7 +16,7 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss, ValueEstimators
 
-from airl_torchrl.guard import check_finite, grad_norm, optimizer_params
+from airl_torchrl.guard import check_finite, grad_norm, norm_of, optimizer_params
 from airl_torchrl.modules.networks import (
     make_deterministic_actor,
     make_gaussian_exploration,
@@ -65,6 +65,12 @@ class AgentConfig:
     doubly_robust: str | None = None
     dr_hidden: Sequence[int] = (400, 400, 300)
     dr_v_hat_target: str = "q_hat"  # "q_hat": V_hat(s) <- Q_hat'(s, pi'(s)); "td": the thesis'
+    # speed (docs/performance.md): torch.compile the loss forward + backward (the first updates
+    # compile, ~30-60 s on a CPU); bfloat16 autocast of the losses with fp32 master weights (CPU
+    # AMX, GPU tensor cores); fused Adam kernels
+    compile: bool = False
+    bf16: bool = False
+    fused_optimizer: bool = True
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -109,32 +115,44 @@ class OffPolicyAgent(nn.Module):
         self.target_every = target_every
         self.config = config
         self.num_updates = 0
+        self.bf16 = bool(config is not None and config.bf16)
+        self._device_type = next(loss.parameters()).device.type
+        self._forward_backward = self._forward_backward_eager
+        if config is not None and config.compile:
+            # a fresh batch each call and static shapes: no recompiles after the first updates
+            # (one graph per set of due loss keys, e.g. TD3's critic-only and critic+actor steps)
+            self._forward_backward = torch.compile(self._forward_backward_eager, dynamic=False)
+
+    def _forward_backward_eager(self, batch: TensorDictBase, keys: tuple[str, ...]) -> TensorDictBase:
+        with torch.autocast(self._device_type, dtype=torch.bfloat16, enabled=self.bf16):
+            losses = self.loss(batch)
+        sum(losses[k] for k in keys).backward()
+        return losses.detach()
 
     def update(self, batch: TensorDictBase) -> TensorDictBase:
-        """One gradient step of every due parameter group on ``batch``; returns detached losses."""
+        """One gradient step of every due parameter group on ``batch``; returns detached losses.
+        Nothing is applied when a loss or gradient is non-finite (the state stays good)."""
         name, step = type(self.loss).__name__, self.num_updates
         check_finite("reward", batch.get(("next", "reward")), name, step)
         aux = None
         if self.critic_target_augmenter is not None:
             batch, aux = self.critic_target_augmenter(batch)
-        losses = self.loss(batch)
         due = [g for g in self.groups if self.num_updates % g.every == 0]
-        for key in (k for g in due for k in g.loss_keys):
-            check_finite(key, losses[key], name, step)
-        total = sum(losses[k] for g in due for k in g.loss_keys)
+        keys = tuple(k for g in due for k in g.loss_keys)
         for g in self.groups:
             g.optimizer.zero_grad(set_to_none=True)
-        total.backward()
+        losses = self._forward_backward(batch, keys)
+        for key in keys:
+            check_finite(key, losses[key], name, step)
         for g in due:
             check_finite(f"gradient norm of {g.name}", grad_norm(optimizer_params(g.optimizer)), name, step)
         for g in due:
             g.optimizer.step()
-            for p in optimizer_params(g.optimizer):
-                check_finite(f"parameter of {g.name}", p, name, step, state_is_good=False)
+            check_finite(f"parameter of {g.name}", norm_of(optimizer_params(g.optimizer)), name,
+                         step, state_is_good=False)
         if self.num_updates % self.target_every == 0:
             self.target_updater.step()
         self.num_updates += 1
-        losses = losses.detach()
         return losses.update(aux) if aux is not None else losses
 
     @torch.no_grad()
@@ -191,7 +209,10 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
     obs_spec = env.observation_spec[cfg.obs_key]
     act_spec = env.action_spec_unbatched.to(device)
     kw = dict(hidden=cfg.hidden, activation=cfg.activation, obs_key=cfg.obs_key, device=device)
-    adam = torch.optim.Adam
+    def adam(params, lr):
+        # fused Adam runs on CPU and CUDA in torch >= 2.4; same update as the for-loop Adam
+        return torch.optim.Adam(params, lr=lr, fused=cfg.fused_optimizer or None)
+
     actor = make_actor(env, cfg, device)
     qvalue = make_qvalue(obs_spec, act_spec, **kw)
     if cfg.algorithm == "sac":

@@ -35,8 +35,16 @@ def check_finite(quantity: str, value: torch.Tensor, module: str, update: int,
 
 
 def grad_norm(params: Iterable[torch.Tensor]) -> torch.Tensor:
-    grads = [p.grad.reshape(-1) for p in params if p.grad is not None]
-    return torch.cat(grads).norm() if grads else torch.zeros(())
+    """The global L2 norm of the gradients (one fused kernel per tensor list, no concatenation)."""
+    grads = [p.grad for p in params if p.grad is not None]
+    return torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads))) if grads else torch.zeros(())
+
+
+def norm_of(tensors: Iterable[torch.Tensor]) -> torch.Tensor:
+    """The global L2 norm of ``tensors``: finite exactly when every entry is (short of overflow),
+    so one check covers all parameters of an optimizer."""
+    tensors = [t.detach() for t in tensors]
+    return torch.linalg.vector_norm(torch.stack(torch._foreach_norm(tensors))) if tensors else torch.zeros(())
 
 
 def optimizer_params(optimizer: torch.optim.Optimizer) -> list[torch.Tensor]:

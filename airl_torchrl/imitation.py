@@ -20,7 +20,7 @@ from airl_torchrl.agents import save_policy
 from airl_torchrl.artifacts import demos_path
 from airl_torchrl.data import Demonstrations, load_demonstrations
 from airl_torchrl.envs import make_env
-from airl_torchrl.guard import check_finite, grad_norm, optimizer_params
+from airl_torchrl.guard import check_finite, grad_norm, norm_of, optimizer_params
 from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss
@@ -108,8 +108,7 @@ class DiscriminatorUpdate:
         params = optimizer_params(self.optimizer)
         check_finite("gradient norm of discriminator", grad_norm(params), name, step)
         self.optimizer.step()
-        for p in params:
-            check_finite("parameter of discriminator", p, name, step, state_is_good=False)
+        check_finite("parameter of discriminator", norm_of(params), name, step, state_is_good=False)
         self.updates += 1
         return out.detach()
 

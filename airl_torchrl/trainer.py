@@ -28,6 +28,7 @@ from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from airl_torchrl.agents import OffPolicyAgent
@@ -37,6 +38,7 @@ from airl_torchrl.io import load_latest_checkpoint, save_checkpoint
 from airl_torchrl.logger import RunLogger
 
 SCHEDULES = ("step", "episode")
+COLLECTORS = ("torchrl", "direct")
 
 
 @dataclass
@@ -52,6 +54,9 @@ class TrainerConfig:
     checkpoint_every: int | None = None  # None: with each evaluation
     log_every: int = 1_000
     frames_per_batch: int = 1
+    # "torchrl": a TorchRL Collector; "direct": step the env in this loop (same transitions, no
+    # per-step collector overhead; docs/performance.md)
+    collector: str = "torchrl"
     progress: bool = True
     save_buffer: bool = True  # checkpoints carry the replay buffer, so a run can resume
     eval_critic: bool = False  # also log the critic's error against Monte-Carlo returns
@@ -66,6 +71,10 @@ class TrainerConfig:
             raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
         if not self.utd_ratio > 0:
             raise ValueError(f"utd_ratio must be positive, got {self.utd_ratio}")
+        if self.collector not in COLLECTORS:
+            raise ValueError(f"collector must be one of {COLLECTORS}, got {self.collector!r}")
+        if self.collector == "direct" and self.frames_per_batch != 1:
+            raise ValueError("collector='direct' steps one frame at a time (frames_per_batch=1)")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.checkpoint_every is not None and self.checkpoint_every <= 0:
@@ -85,6 +94,34 @@ def make_replay_buffer(size: int, batch_size: int, device: str | torch.device = 
 
 
 Phase = Callable[[], TensorDictBase]
+
+
+class DirectStepper:
+    """What the Collector yields with ``frames_per_batch=1`` (one transition per iteration,
+    random actions for the first ``random_frames``, the policy in RANDOM exploration mode after),
+    stepping the env in the caller's loop: no per-step collector bookkeeping. Transitions hold
+    the env's keys and the action (not the policy's intermediate outputs such as loc/scale)."""
+
+    def __init__(self, env: EnvBase, policy: Callable, total_frames: int, random_frames: int = 0):
+        self.env, self.policy = env, policy
+        self.total_frames, self.random_frames = total_frames, random_frames
+        self.keys = list(env.fake_tensordict().keys(True, True))
+
+    def __iter__(self):
+        td = self.env.reset()
+        for frame in range(self.total_frames):
+            # contexts only around the step: a generator must not hold them across its yield
+            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+                td = self.env.rand_action(td) if frame < self.random_frames else self.policy(td)
+                data, td = self.env.step_and_maybe_reset(td)
+                data = data.select(*self.keys)
+            yield data.unsqueeze(-1) if not data.batch_dims else data
+
+    def update_policy_weights_(self) -> None:  # the policy is the trained module itself
+        pass
+
+    def shutdown(self) -> None:
+        pass
 
 
 class Trainer:
@@ -245,9 +282,13 @@ class Trainer:
         if remaining <= 0:
             return self.eval_history[-1] if self.eval_history else {}
         fpb = cfg.frames_per_batch
-        collector = Collector(self.env, self.agent.policy_explore, frames_per_batch=fpb,
-                              total_frames=int(math.ceil(remaining / fpb)) * fpb,
-                              init_random_frames=max(cfg.warmup_steps - self.env_steps, 0))
+        warmup_left = max(cfg.warmup_steps - self.env_steps, 0)
+        if cfg.collector == "direct":
+            collector = DirectStepper(self.env, self.agent.policy_explore, remaining, warmup_left)
+        else:
+            collector = Collector(self.env, self.agent.policy_explore, frames_per_batch=fpb,
+                                  total_frames=int(math.ceil(remaining / fpb)) * fpb,
+                                  init_random_frames=warmup_left)
         ckpt_every = cfg.checkpoint_every or cfg.eval_every
         bar = tqdm(total=cfg.total_steps, initial=self.env_steps, disable=not cfg.progress,
                    dynamic_ncols=True, desc=str(self.run_dir.name),
