@@ -97,3 +97,70 @@ def test_composition_walkthrough_quotes_the_example_as_it_is():
         assert excerpt in example, excerpt
     for command in re.findall(r"^python (examples/\S+\.py)", doc, re.M):
         assert (ROOT / command).is_file(), command
+
+
+# ------------------------------------------------------------------------------- docs/api.md
+API = ROOT / "docs" / "api.md"
+
+
+def resolve(dotted: str):
+    """A module or an attribute of one, by its dotted name."""
+    import importlib
+
+    try:
+        return importlib.import_module(dotted)
+    except ModuleNotFoundError:
+        module, _, name = dotted.rpartition(".")
+        return getattr(importlib.import_module(module), name)
+
+
+def documented_parameters(signature: str) -> tuple[list[str], bool]:
+    """The parameter names of a documented signature line, and whether it ends with ``...``."""
+    inner, parts, depth, quote, word = signature[signature.index("(") + 1:signature.rindex(")")], [], 0, None, ""
+    for ch in inner + ",":
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "([{":
+            depth += 1
+        elif ch in ")]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            parts.append(word.strip())
+            word = ""
+            continue
+        word += ch
+    names = [p.split("=")[0].strip().lstrip("*") for p in parts if p not in ("*", "/", "...", "")]
+    return names, "..." in parts
+
+
+def test_api_page_names_exist_and_signatures_match_the_code():
+    import inspect
+
+    text = API.read_text()
+    headings = re.findall(r"^### `([\w.]+)`", text, re.M)
+    entries = re.findall(r"^### `([\w.]+)`\n\n`([^`]+)`", text, re.M)
+    assert len(headings) >= 40 and [h for h, _ in entries] == headings  # each has a signature
+    for dotted, signature in entries:
+        obj, short = resolve(dotted), dotted.rsplit(".", 1)[1]
+        assert signature.startswith(short + "("), (dotted, signature)
+        names, more = documented_parameters(signature)
+        real = [p for p in inspect.signature(obj).parameters if p != "self"]
+        if more:
+            it = iter(real)
+            assert all(n in it for n in names), (dotted, names, real)  # in order, a subset
+        else:
+            assert names == real, (dotted, names, real)
+    for dotted in set(re.findall(r"`(airl_torchrl(?:\.\w+)+)", text)):
+        resolve(dotted)  # every name the page mentions exists
+
+
+def test_api_page_examples_run():
+    import torch
+
+    torch.set_num_threads(1)
+    blocks = re.findall(r"```python\n(.*?)```", API.read_text(), re.S)
+    assert len(blocks) >= 12
+    for i, block in enumerate(blocks):
+        exec(compile(block, f"docs/api.md example {i + 1}", "exec"), {})
