@@ -26,6 +26,10 @@ agent:
   actor: gaussian          # gaussian | mcp (chapter 5: k Gaussian primitives, gating)
   mcp_primitives: 8
   mcp_composition: precision  # precision (MCP paper) | thesis (sigma in place of sigma^2)
+  # speed levers (docs/performance.md): compile the update, bf16 autocast, fused Adam
+  compile: false
+  bf16: false
+  fused_optimizer: true
   doubly_robust: null      # chapter 4 (DDPG/TD3): advantage | q_only
   dr_hidden: [400, 400, 300]
 trainer:
@@ -40,6 +44,7 @@ trainer:
   checkpoint_every: null
   log_every: 1000
   frames_per_batch: 1
+  collector: torchrl     # torchrl (a TorchRL Collector) | direct (step the env in the loop)
   progress: true
   save_buffer: true     # checkpoints carry the replay buffer (needed to resume)
 seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]

@@ -23,6 +23,10 @@ agent:
   actor: gaussian          # gaussian | mcp (chapter 5: k Gaussian primitives, gating)
   mcp_primitives: 8
   mcp_composition: precision  # precision (MCP paper) | thesis (sigma in place of sigma^2)
+  # speed levers (docs/performance.md): compile the update, bf16 autocast, fused Adam
+  compile: false
+  bf16: false
+  fused_optimizer: true
 discriminator:
   method: airl
   implementation: null    # or 1-4 of section 3.2.3 (a preset that overrides the next two)
@@ -48,6 +52,7 @@ trainer:
   checkpoint_every: null
   log_every: 1000
   frames_per_batch: 1
+  collector: torchrl     # torchrl (a TorchRL Collector) | direct (step the env in the loop)
   progress: true
   save_buffer: true     # checkpoints carry the replay buffer (needed to resume)
 seeds: [0]

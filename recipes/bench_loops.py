@@ -1,0 +1,173 @@
+"""Env steps per second of the training loops, against Stable-Baselines3's SAC (docs/performance.md).
+
+    pip install -e ".[bench]"
+    python recipes/bench_loops.py --env Hopper-v5 --steps 1000 --repeats 3 --threads 2
+
+Loops, each one gradient update per env step after a random warm-up, batch 256, 256x256 networks:
+  sac      our SAC (Trainer + TorchRL SACLoss)
+  airl     off-policy AIRL: one discriminator update (with gradient penalty) + one SAC update on
+           batches relabeled by the current reward, per env step
+  dac_td3  DAC with a TD3 generator, per-step schedule
+  sb3_sac  Stable-Baselines3 SAC with its defaults (the baseline a user would pick instead)
+Settings of our loops (``--settings``): ``plain`` (TorchRL Collector, eager update, for-loop
+Adam), each speed lever alone (``direct``, ``fused``, ``compile``, ``bf16``), ``fast`` (the
+levers that keep the plain numbers: direct + fused) and ``fast_bf16`` / ``fast_compile``. Each (loop, setting) is built once, warmed up (random steps,
+then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
+median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
+``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import tempfile
+import time
+
+import torch
+
+LEVERS = {
+    "plain": {},
+    "direct": {"trainer.collector": "direct"},
+    "fused": {"agent.fused_optimizer": True},
+    "compile": {"agent.compile": True},
+    "bf16": {"agent.bf16": True},
+    # the levers that keep the plain path's numbers exactly, then with bf16 / compile on top
+    "fast": {"trainer.collector": "direct", "agent.fused_optimizer": True},
+    "fast_bf16": {"trainer.collector": "direct", "agent.fused_optimizer": True, "agent.bf16": True},
+    "fast_compile": {"trainer.collector": "direct", "agent.fused_optimizer": True,
+                     "agent.compile": True},
+}
+LOOPS = ("sac", "airl", "dac_td3", "sb3_sac")
+
+
+def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int) -> tuple[str, list[str]]:
+    common = [f"env.id={env_id}", "agent.hidden=[256,256]", "trainer.batch_size=256",
+              f"trainer.warmup_steps={warmup}", "trainer.eval_every=1000000000",
+              "trainer.eval_episodes=1", "trainer.log_every=1000000000", "trainer.progress=false",
+              "trainer.save_buffer=false", "logger.wandb=false", f"threads={threads}",
+              "agent.fused_optimizer=false"]
+    if loop == "sac":
+        name, extra = "experts", ["agent.lr=3e-4", "agent.actor_every=1", "agent.learn_alpha=true"]
+    elif loop == "airl":
+        name, extra = "off_policy_airl", ["trainer.schedule=step", "demos.n_trajectories=10",
+                                          "agent.lr=3e-4", "agent.actor_every=1"]
+    else:
+        name, extra = "dac", ["trainer.schedule=step", "demos.n_trajectories=10"]
+    lever = [f"{k}={str(v).lower()}" for k, v in LEVERS[setting].items()]
+    return name, common + extra + lever
+
+
+def build_trainer(loop: str, env_id: str, setting: str, warmup: int, threads: int, run_dir: str):
+    from airl_torchrl.cli import compose
+    from airl_torchrl.experiment import build_rl_run
+    from airl_torchrl.imitation import build_imitation_run
+
+    name, overrides = loop_config(loop, env_id, setting, warmup, threads)
+    cfg = compose(name, overrides)
+    build = build_rl_run if loop == "sac" else build_imitation_run
+    return build(cfg, 0, run_dir)
+
+
+def time_ours(loop, env_id, setting, steps, warmup, repeats, threads, compile_updates=100):
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = build_trainer(loop, env_id, setting, warmup, threads, tmp)
+        trainer.cfg.total_steps = warmup + compile_updates  # random steps, then compiling updates
+        trainer.train()
+        rates = []
+        for _ in range(repeats):
+            trainer.cfg.total_steps = trainer.env_steps + steps
+            trainer.train()
+            rates.append(trainer.steps_per_second)
+        trainer.logger.close()
+    return rates
+
+
+def time_sb3(env_id, steps, warmup, repeats, threads):
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+
+    torch.set_num_threads(threads)
+    model = SAC("MlpPolicy", gym.make(env_id), learning_starts=warmup, seed=0, verbose=0)
+    model.learn(total_timesteps=warmup + 100)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=steps, reset_num_timesteps=False)
+        rates.append(steps / (time.perf_counter() - t0))
+    return rates
+
+
+def peak_memory(env_id: str, buffer_transitions: int, threads: int) -> dict:
+    """Peak RSS of a SAC run whose replay buffer holds ``buffer_transitions`` real transitions."""
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = build_trainer("sac", env_id, "fast", 1000, threads, tmp)
+        trainer.cfg.buffer_size = buffer_transitions
+        from airl_torchrl.trainer import make_replay_buffer
+
+        trainer.replay_buffer = make_replay_buffer(buffer_transitions, trainer.cfg.batch_size)
+        trainer.phases = [("agent", lambda: trainer.agent.update(trainer.replay_buffer.sample()))]
+        trainer.cfg.total_steps = 2000
+        trainer.train()  # 1000 random steps then 1000 updates
+        chunk = trainer.replay_buffer.storage[: len(trainer.replay_buffer)].clone()
+        while len(trainer.replay_buffer) < buffer_transitions:
+            trainer.replay_buffer.extend(chunk[: buffer_transitions - len(trainer.replay_buffer)])
+        trainer.cfg.total_steps = trainer.env_steps + 500
+        trainer.train()  # keeps training with the full buffer
+        storage_bytes = sum(t.numel() * t.element_size()
+                            for t in trainer.replay_buffer.storage._storage.values(True, True))
+        trainer.logger.close()
+    return {"buffer_transitions": buffer_transitions, "buffer_bytes": storage_bytes,
+            "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def summary(rates):
+    return {"median": statistics.median(rates), "min": min(rates), "max": max(rates)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="Hopper-v5")
+    p.add_argument("--loops", nargs="+", default=list(LOOPS), choices=LOOPS)
+    p.add_argument("--settings", nargs="+", default=["plain", "fast", "fast_bf16"], choices=list(LEVERS))
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--warmup", type=int, default=1000)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=torch.get_num_threads())
+    p.add_argument("--memory", type=int, default=0, metavar="N",
+                   help="instead: peak memory of a SAC run with an N-transition buffer")
+    p.add_argument("--out", default=None, help="also write the results as JSON here")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    if args.memory:
+        result = peak_memory(args.env, args.memory, args.threads)
+    else:
+        result = {"env": args.env, "threads": args.threads, "steps": args.steps,
+                  "torch": torch.__version__, "loops": {}}
+        for loop in args.loops:
+            for setting in (["sb3"] if loop == "sb3_sac" else args.settings):
+                rates = (time_sb3(args.env, args.steps, args.warmup, args.repeats, args.threads)
+                         if loop == "sb3_sac" else
+                         time_ours(loop, args.env, setting, args.steps, args.warmup, args.repeats,
+                                   args.threads))
+                result["loops"][f"{loop}/{setting}"] = s = summary(rates)
+                print(f"{loop:8s} {setting:10s} median {s['median']:7.1f} env steps/s "
+                      f"(min {s['min']:.1f}, max {s['max']:.1f})", flush=True)
+        sb3 = result["loops"].get("sb3_sac/sb3", {}).get("median")
+        if sb3:
+            result["ratio_to_sb3"] = {k: v["median"] / sb3 for k, v in result["loops"].items()}
+            for k, r in result["ratio_to_sb3"].items():
+                print(f"  {k:22s} / SB3 SAC = {r:.2f}")
+        for setting in args.settings:
+            a, b = (result["loops"].get(f"{x}/{setting}", {}).get("median") for x in ("sac", "airl"))
+            if a and b:
+                print(f"  airl / sac ({setting}) = {b / a:.2f}")
+    print(json.dumps(result))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
