@@ -1,5 +1,6 @@
 """``airl-torchrl``: the command-line entry point.
 
+    airl-torchrl quickstart [smoke=true]           the README's main job: AIRL -> transfer, table, plot
     airl-torchrl experts [hydra overrides...]      train experts + collect demonstrations
     airl-torchrl imitate [--config-name dac] [overrides...]   off-policy AIRL (default) or DAC
     airl-torchrl transfer [overrides...]           imitation -> transfer with the learned reward
@@ -83,6 +84,13 @@ def _transfer(args) -> int:
     return 0
 
 
+def _quickstart(args) -> int:
+    from airl_torchrl.quickstart import run_quickstart
+
+    _run_config(args, "transfer", run_quickstart)  # prints its own table
+    return 0
+
+
 def _demos(args) -> int:
     from airl_torchrl.experiment import make_demonstrations
 
@@ -162,6 +170,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_experts)
 
     for name, func, config, short, what in [
+            ("quickstart", _quickstart, "quickstart", "the main job: AIRL -> transfer, with a table and a plot",
+             "Off-policy AIRL on PointMazeLeft-v0 from the shipped demonstrations, the learned "
+             "reward transferred to PointMazeRight-v0 and SAC retrained with it; prints a "
+             "results table and writes a plot into run_dir (smoke=true: a few hundred steps), "
+             "as recipes/quickstart.py."),
             ("imitate", _imitate, "off_policy_airl", "off-policy AIRL or DAC from demonstrations",
              "Off-policy AIRL (thesis chapter 3, Algorithm 1) or DAC (--config-name dac) from "
              "demonstrations, as recipes/ch3_off_policy_airl.py and recipes/ch3_dac.py."),

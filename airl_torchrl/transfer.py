@@ -11,6 +11,7 @@ Evaluation always reports the *true* return of the target env.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Mapping
 
@@ -117,8 +118,12 @@ def run_transfer(cfg: Mapping) -> dict:
         if t.get("reward"):
             reward_path, policy_path = Path(t["reward"]), t.get("policy")
         else:
+            t0 = time.perf_counter()
             reward_path, policy_path, final = imitation_stage(cfg, seed, seed_dir / "imitation")
-            row["imitation_return_source"] = final["return"]
+            row.update(imitation_return_source=final["return"],
+                       imitation_env_steps=int(final.get("step", cfg["trainer"]["total_steps"])),
+                       imitation_seconds=time.perf_counter() - t0)
+        t0 = time.perf_counter()
         trainer = build_transfer_run(cfg, seed, seed_dir / "transfer", reward_path, policy_path)
         if cfg.get("resume", False):
             trainer.resume()
@@ -128,7 +133,7 @@ def run_transfer(cfg: Mapping) -> dict:
                                                       int(cfg["trainer"]["eval_episodes"]))["return"]
         final = trainer.train()
         row.update({"transfer_return": final["return"], "transfer_return_learned": final["return_learned"],
-                    "env_steps": trainer.env_steps})
+                    "env_steps": trainer.env_steps, "transfer_seconds": time.perf_counter() - t0})
         trainer.logger.close()
         print(f"[transfer] {cfg['env']['id']} -> {target} seed {seed}: true return {final['return']:.2f}"
               f" (imitation policy on target: {row.get('imitation_return_target', float('nan')):.2f})")

@@ -28,7 +28,7 @@ def subcommands() -> list[str]:
 
 
 def test_imitate_and_transfer_are_subcommands():
-    assert {"imitate", "transfer", "experts", "plot"} <= set(subcommands())
+    assert {"quickstart", "imitate", "transfer", "experts", "plot"} <= set(subcommands())
 
 
 @pytest.mark.parametrize("command", subcommands())

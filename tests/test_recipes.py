@@ -67,8 +67,8 @@ def test_recipe_script_runs_under_hydra(tmp_path):
 
 def test_quickstart_config_composes():
     cfg = compose("quickstart", [])
-    assert cfg.env.id == "PointMazeLeft-v0" and list(cfg.seeds) == [0]
-    assert cfg.agent.algorithm == "sac" and cfg.trainer.eval_every == 5000
+    assert cfg.env.id == "PointMazeLeft-v0" and cfg.transfer.env_id == "PointMazeRight-v0"
+    assert list(cfg.seeds) == [0] and cfg.discriminator.method == "airl" and not cfg.smoke
 
 
 def test_doubly_robust_recipe_runs_every_variant(tmp_path):

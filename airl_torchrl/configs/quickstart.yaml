@@ -1,17 +1,26 @@
-# The README's main job (for now): train a SAC expert on AIRL's PointMazeLeft-v0, evaluate it
-# and collect its demonstrations. About 5-10 minutes on 2 CPU cores.
+# The README's main job: off-policy AIRL on PointMazeLeft-v0 from the shipped demonstrations,
+# then the learned reward transferred to PointMazeRight-v0 and SAC retrained with it; a table
+# and a plot at the end. Budgets sized for <= 15 minutes on 2 CPU cores, setup included
+# (docs/quickstart.md has the measured figures). smoke=true: a few hundred steps (CI).
 defaults:
-  - experts
+  - transfer
   - _self_
-env:
-  id: PointMazeLeft-v0
+smoke: false
 seeds: [0]
-experts:
-  n_best: 1
+threads: 2          # torch intra-op threads: both cores of a 2-core machine
+agent:
+  fused_optimizer: true
 trainer:
-  total_steps: 30000
-  warmup_steps: 5000
-threads: 1   # torch intra-op threads per run; 2 can help on an otherwise idle 2-core machine
-demos:
-  n_trajectories: 10
+  total_steps: 15000
+  warmup_steps: 3000
+  eval_every: 2500
+  eval_episodes: 10
+  collector: direct  # the Collector's transitions without its per-step overhead
+  save_buffer: false
+transfer:
+  trainer:
+    total_steps: 15000
+    warmup_steps: 3000
+logger:
+  group: quickstart
 run_dir: runs/quickstart/${now:%Y%m%d-%H%M%S}

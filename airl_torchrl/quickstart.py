@@ -1,0 +1,73 @@
+"""The README's main job: off-policy AIRL on PointMazeLeft-v0 from the shipped demonstrations,
+the learned reward saved and transferred to PointMazeRight-v0, SAC retrained there with it, and
+a results table (expert, imitation and transfer true returns; env steps; wall time) and a plot.
+
+It is :func:`airl_torchrl.transfer.run_transfer` (the chapter-5 recipe) at a small budget, plus
+the report. ``smoke=true`` shrinks every budget to a few hundred steps (CI checks the outputs).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Mapping
+
+SMOKE = {"warmup_steps": 200, "total_steps": 400, "eval_every": 200, "eval_episodes": 2,
+         "log_every": 200}
+
+
+def results_table(summary: dict) -> str:
+    """Markdown: one row per stage and seed, true returns of the source and the target env."""
+    src, tgt = summary["source"], summary["target"]
+    rows = ["| stage | env | true return | env steps | wall time (s) |",
+            "| --- | --- | --- | --- | --- |"]
+    for name, env, ret in (("shipped expert", src, summary.get("expert_return_source")),
+                           ("shipped expert", tgt, summary.get("expert_return_target"))):
+        if ret is not None:
+            rows.append(f"| {name} | {env} | {ret:.2f} | - | - |")
+    for r in summary["seeds"]:
+        s = f" (seed {r['seed']})" if len(summary["seeds"]) > 1 else ""
+        rows.append(f"| off-policy AIRL{s} | {src} | {r['imitation_return_source']:.2f} | "
+                    f"{r['imitation_env_steps']} | {r['imitation_seconds']:.0f} |")
+        rows.append(f"| AIRL policy, not retrained{s} | {tgt} | {r['imitation_return_target']:.2f} | - | - |")
+        rows.append(f"| SAC on the transferred reward{s} | {tgt} | {r['transfer_return']:.2f} | "
+                    f"{r['env_steps']} | {r['transfer_seconds']:.0f} |")
+    return "\n".join(rows)
+
+
+def run_quickstart(cfg: Mapping) -> dict:
+    from airl_torchrl.agents import load_policy
+    from airl_torchrl.artifacts import expert_path
+    from airl_torchrl.envs import make_env
+    from airl_torchrl.evaluation import evaluate
+    from airl_torchrl.experiment import to_dict
+    from airl_torchrl.plotting import plot_curves
+    from airl_torchrl.transfer import run_transfer
+
+    cfg = to_dict(cfg)
+    if cfg.pop("smoke", False):
+        cfg["trainer"] = {**cfg["trainer"], **SMOKE}
+        cfg["transfer"]["trainer"] = {**(cfg["transfer"].get("trainer") or {}),
+                                      "warmup_steps": SMOKE["warmup_steps"],
+                                      "total_steps": SMOKE["total_steps"]}
+    t0 = time.perf_counter()
+    summary = run_transfer(cfg)
+    src = summary["source"]
+    env = make_env(src, seed=0)
+    summary["expert_return_source"] = evaluate(env, load_policy(expert_path(src), env),
+                                               int(cfg["trainer"]["eval_episodes"]))["return"]
+    run_dir = Path(cfg["run_dir"])
+    table = results_table(summary)
+    seeds = [r["seed"] for r in summary["seeds"]]
+    plot = plot_curves(
+        {f"off-policy AIRL on {src}": [run_dir / f"seed_{s}" / "imitation" / "eval.csv" for s in seeds],
+         f"SAC on the transferred reward, {summary['target']}":
+             [run_dir / f"seed_{s}" / "transfer" / "eval.csv" for s in seeds]},
+        run_dir / "quickstart.png", title="Quickstart: AIRL, then transfer of r_psi",
+        hlines={f"expert {summary['target']}": summary["expert_return_target"]}
+        if summary.get("expert_return_target") is not None else None,
+        ylabel="true return")
+    wall = time.perf_counter() - t0
+    report = f"{table}\n\nTotal wall time: {wall:.0f} s. Plot: {plot}\n"
+    (run_dir / "results.md").write_text(report)
+    print("\n" + report)
+    return {**summary, "table": table, "plot": str(plot), "wall_seconds": wall}
