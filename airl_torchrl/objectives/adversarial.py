@@ -99,8 +99,11 @@ class AdversarialLoss(LossModule):
                              f"{tuple(expert.batch_size)} and {tuple(policy.batch_size)}")
         inputs_e, term_e = self._unpack(expert)
         inputs_p, term_p = self._unpack(policy)
-        logit_e = self.discriminator.score(*inputs_e, term_e) - self.log_pi(inputs_e[0], inputs_e[1])
-        logit_p = self.discriminator.score(*inputs_p, term_p) - self.log_pi(inputs_p[0], inputs_p[1])
+        # one discriminator and one log pi forward for both halves (half the per-call overhead)
+        both = [torch.cat([xe, xp]) for xe, xp in zip(inputs_e, inputs_p)]
+        logit = (self.discriminator.score(*both, torch.cat([term_e, term_p]))
+                 - self.log_pi(both[0], both[1]))
+        logit_e, logit_p = logit.split([inputs_e[0].shape[0], inputs_p[0].shape[0]])
         bce_e = F.binary_cross_entropy_with_logits(logit_e, torch.ones_like(logit_e), reduction="none")
         bce_p = F.binary_cross_entropy_with_logits(logit_p, torch.zeros_like(logit_p), reduction="none")
         w = expert.get(k.weight, None)
