@@ -138,7 +138,7 @@ def _artifacts(args) -> int:
 def _plot(args) -> int:
     import glob
 
-    from airl_torchrl.plotting import final_table, plot_curves
+    from airl_torchrl.plotting import final_table, plot_panels, split_panels
 
     methods = {}
     for spec in args.runs:
@@ -147,11 +147,16 @@ def _plot(args) -> int:
         if not sep or not paths:
             raise SystemExit(f"--runs wants LABEL=GLOB matching eval.csv files; {spec!r} matched none")
         methods[label] = paths
-    hlines = {}
+    panels = split_panels(methods)
+    if list(panels) == [""]:  # no env/ prefixes: one panel titled --title
+        panels = {args.title: panels[""]}
+    hlines: dict[str, dict[str, float]] = {}
     for spec in args.hline or []:
         label, _, value = spec.partition("=")
-        hlines[label] = float(value)
-    out = plot_curves(methods, args.out, title=args.title, column=args.column, hlines=hlines)
+        panel, _, name = label.rpartition("/")  # env/label: a line in that env's panel only
+        for title in ([panel] if panel else list(panels)):
+            hlines.setdefault(title, {})[name] = float(value)
+    out = plot_panels(panels, args.out, column=args.column, hlines=hlines)
     table = final_table(methods, args.column)
     print(table)
     out.with_suffix(".md").write_text(table + "\n")
@@ -221,11 +226,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plot", help="evaluation curves (mean +- std over seeds) and a Markdown table")
     pl.add_argument("--runs", nargs="+", required=True, metavar="LABEL=GLOB",
-                    help="one per method: a label and a glob of eval.csv files (one per seed)")
+                    help="one per method: a label and a glob of eval.csv files (one per seed); "
+                         "ENV/LABEL=GLOB draws one panel per ENV")
     pl.add_argument("--out", required=True, help="PNG path; the table goes beside it as .md")
     pl.add_argument("--column", default="return", help="eval.csv column, e.g. return_learned")
     pl.add_argument("--title", default="")
-    pl.add_argument("--hline", nargs="*", metavar="LABEL=VALUE", help="reference lines, e.g. expert=-7.39")
+    pl.add_argument("--hline", nargs="*", metavar="LABEL=VALUE",
+                    help="reference lines, e.g. expert=-7.39 (ENV/expert=-7.39: in ENV's panel)")
     pl.set_defaults(func=_plot)
     return p
 

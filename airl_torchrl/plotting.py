@@ -26,24 +26,35 @@ def plot_curves(methods: Mapping[str, Sequence[str | os.PathLike]], out: str | o
                 title: str = "", column: str = "return", hlines: Mapping[str, float] | None = None,
                 ylabel: str | None = None) -> Path:
     """One line (mean) and band (+- std) per method; optional horizontal reference lines."""
+    return plot_panels({title: methods}, out, column, {title: hlines or {}}, ylabel)
+
+
+def plot_panels(panels: Mapping[str, Mapping[str, Sequence[str | os.PathLike]]],
+                out: str | os.PathLike, column: str = "return",
+                hlines: Mapping[str, Mapping[str, float]] | None = None,
+                ylabel: str | None = None) -> Path:
+    """The thesis' kind of figure: one panel per env (``panels[title]``), in it one line (mean
+    over seeds) and band (+- std) per method, plus reference lines ``hlines[title]``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for label, paths in methods.items():
-        steps, mean, std = curve_stats(paths, column)
-        line, = ax.plot(steps, mean, label=f"{label} (n={len(paths)})")
-        ax.fill_between(steps, mean - std, mean + std, alpha=0.2, color=line.get_color())
-    for label, y in (hlines or {}).items():
-        ax.axhline(y, linestyle="--", color="gray", linewidth=1)
-        ax.annotate(label, (ax.get_xlim()[0], y), fontsize=8, va="bottom")
-    ax.set_xlabel("env steps")
-    ax.set_ylabel(ylabel or column)
-    ax.set_title(title)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    n = len(panels)
+    fig, axes = plt.subplots(1, n, figsize=(6 * n, 4), squeeze=False)
+    for ax, (title, methods) in zip(axes[0], panels.items()):
+        for label, paths in methods.items():
+            steps, mean, std = curve_stats(paths, column)
+            line, = ax.plot(steps, mean, label=f"{label} (n={len(paths)})")
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.2, color=line.get_color())
+        for label, y in ((hlines or {}).get(title) or {}).items():
+            ax.axhline(y, linestyle="--", color="gray", linewidth=1)
+            ax.annotate(label, (ax.get_xlim()[0], y), fontsize=8, va="bottom")
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(ylabel or column)
+        ax.set_title(title)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -52,13 +63,26 @@ def plot_curves(methods: Mapping[str, Sequence[str | os.PathLike]], out: str | o
     return out
 
 
+def split_panels(methods: Mapping[str, Sequence]) -> dict[str, dict[str, Sequence]]:
+    """``{"env/method": paths}`` -> ``{"env": {"method": paths}}`` (no "/": one untitled panel)."""
+    panels: dict[str, dict[str, Sequence]] = {}
+    for label, paths in methods.items():
+        panel, _, method = label.rpartition("/")
+        panels.setdefault(panel, {})[method] = paths
+    return panels
+
+
 def final_table(methods: Mapping[str, Sequence[str | os.PathLike]], column: str = "return") -> str:
-    """A Markdown table: per method, seeds, env steps and final ``column`` mean +- std."""
-    rows = ["| method | seeds | env steps | final %s (mean +- std) |" % column, "| --- | --- | --- | --- |"]
+    """A Markdown table: per method (``env/method`` labels keep the env), seeds, env steps,
+    final ``column`` mean +- std across seeds, and the curve's spread across seeds (the std
+    across seeds at each common evaluation step, averaged over the steps)."""
+    rows = [f"| method | seeds | env steps | final {column} (mean +- std) | "
+            f"std across seeds, mean over the curve |", "| --- | --- | --- | --- | --- |"]
     for label, paths in methods.items():
         runs = [read_eval_csv(p) for p in paths]
         finals = np.array([r[-1][column] for r in runs])
         steps = sorted({int(r[-1]["step"]) for r in runs})
+        _, _, curve_std = curve_stats(paths, column)
         rows.append(f"| {label} | {len(runs)} | {', '.join(map(str, steps))} | "
-                    f"{finals.mean():.2f} +- {finals.std():.2f} |")
+                    f"{finals.mean():.2f} +- {finals.std():.2f} | {curve_std.mean():.2f} |")
     return "\n".join(rows)

@@ -46,6 +46,30 @@ def test_plot_cli_writes_png_and_markdown_table(tmp_path, capsys):
                  "--hline", "expert=3"]) == 0
     assert out.is_file()
     table = out.with_suffix(".md").read_text()
-    assert "| mine | 2 | 200 | 3.00 +- 1.00 |" in table
+    assert "| mine | 2 | 200 | 3.00 +- 1.00 | 0.50 |" in table  # stds 0 and 1 over the curve
     with pytest.raises(SystemExit, match="matched none"):
         main(["plot", "--runs", f"x={tmp_path}/nothing/*.csv", "--out", str(out)])
+
+
+def test_plot_cli_draws_one_panel_per_env(tmp_path, monkeypatch):
+    import airl_torchrl.plotting as plotting
+    from airl_torchrl.cli import main
+
+    for env in ("A-v0", "B-v0"):
+        for method in ("td3", "dr"):
+            fake_run(tmp_path / env / method / "s0", [1.0, 2.0])
+    drawn = {}
+    real = plotting.plot_panels
+
+    def spy(panels, out, **kw):
+        drawn.update(panels=panels, hlines=kw.get("hlines"))
+        return real(panels, out, **kw)
+
+    monkeypatch.setattr(plotting, "plot_panels", spy)
+    out = tmp_path / "fig.png"
+    runs = [f"{e}/{m}={tmp_path}/{e}/{m}/*/eval.csv" for e in ("A-v0", "B-v0") for m in ("td3", "dr")]
+    assert main(["plot", "--runs", *runs, "--out", str(out), "--hline", "A-v0/expert=5"]) == 0
+    assert list(drawn["panels"]) == ["A-v0", "B-v0"]
+    assert list(drawn["panels"]["B-v0"]) == ["td3", "dr"]
+    assert drawn["hlines"] == {"A-v0": {"expert": 5.0}}
+    assert "| B-v0/dr | 1 | 200 | 2.00 +- 0.00 | 0.00 |" in out.with_suffix(".md").read_text()
