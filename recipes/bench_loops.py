@@ -47,7 +47,8 @@ def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int)
               f"trainer.warmup_steps={warmup}", "trainer.eval_every=1000000000",
               "trainer.eval_episodes=1", "trainer.log_every=1000000000", "trainer.progress=false",
               "trainer.save_buffer=false", "logger.wandb=false", f"threads={threads}",
-              "agent.fused_optimizer=false"]
+              # the plain baseline, whatever the configs' defaults; the levers override it
+              "agent.fused_optimizer=false", "trainer.collector=torchrl"]
     if loop == "sac":
         name, extra = "experts", ["agent.lr=3e-4", "agent.actor_every=1", "agent.learn_alpha=true"]
     elif loop == "airl":
