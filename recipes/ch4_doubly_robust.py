@@ -1,7 +1,7 @@
 """Chapter 4: DDPG / TD3 with and without the doubly-robust critic target, over seeds.
 
     python recipes/ch4_doubly_robust.py env.id=InvertedPendulum-v5 trainer.total_steps=50000
-    python recipes/ch4_doubly_robust.py env.id=Hopper-v5 'variants={td3: {algorithm: td3}, dr: {algorithm: td3, doubly_robust: q_only}}'
+    python recipes/ch4_doubly_robust.py env.id=Hopper-v5 'only=[td3,dr_td3_q_only]'   # a subset of the variants
 
 Writes runs/doubly_robust/<env>/<variant>/seed_<k>/eval.csv and a summary.json.
 """
