@@ -73,3 +73,25 @@ def test_plot_cli_draws_one_panel_per_env(tmp_path, monkeypatch):
     assert list(drawn["panels"]["B-v0"]) == ["td3", "dr"]
     assert drawn["hlines"] == {"A-v0": {"expert": 5.0}}
     assert "| B-v0/dr | 1 | 200 | 2.00 +- 0.00 | 0.00 |" in out.with_suffix(".md").read_text()
+
+
+def test_ch4_report_table_on_synthetic_runs(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "ch4_report", Path(__file__).resolve().parents[1] / "recipes" / "ch4_report.py")
+    report = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(report)
+    for variant, q0s in (("td3", (1.0, 3.0)), ("dr_td3_advantage", (2.0, 2.0))):
+        for seed, q0 in enumerate(q0s):
+            log = RunLogger(tmp_path / "E-v0" / variant / f"seed_{seed}", use_wandb=False)
+            for step, r in ((100, 1.0 + seed), (200, 2.0 + 2 * seed)):
+                log.log_eval({"return": r, "critic_bias": q0 - 2.0, "critic_error_std": 0.5,
+                              "critic_q0": q0, "mc_return0": 2.0}, step=step)
+    panels = report.runs_by_env(tmp_path, ["E-v0"])
+    assert list(panels["E-v0"]) == ["td3", "dr_td3_advantage"]  # the baseline first
+    md = report.table(panels)
+    # td3: finals 2 and 4; curve std (0.5 at 100, 1.0 at 200) -> 0.75; bias -1 and 1; Q0 std 1
+    assert "| E-v0 | td3 | 2 | 200 | 3.0 +- 1.0 | 0.8 | 0.00 +- 1.00 | 0.50 | 1.00 (0.00) |" in md
+    assert "| E-v0 | dr_td3_advantage | 2 | 200 | 3.0 +- 1.0 | 0.8 | 0.00 +- 0.00 | 0.50 | 0.00 (0.00) |" in md
