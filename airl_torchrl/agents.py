@@ -66,7 +66,7 @@ class AgentConfig:
     dr_hidden: Sequence[int] = (400, 400, 300)
     dr_v_hat_target: str = "q_hat"  # "q_hat": V_hat(s) <- Q_hat'(s, pi'(s)); "td": the thesis'
     # speed (docs/performance.md): torch.compile the loss forward + backward (the first updates
-    # compile, ~30-60 s on a CPU); bfloat16 autocast of the losses with fp32 master weights (CPU
+    # compile, ~20-60 s on a CPU); bfloat16 autocast of the losses with fp32 master weights (CPU
     # AMX, GPU tensor cores); fused Adam kernels
     compile: bool = False
     bf16: bool = False
@@ -131,7 +131,8 @@ class OffPolicyAgent(nn.Module):
 
     def update(self, batch: TensorDictBase) -> TensorDictBase:
         """One gradient step of every due parameter group on ``batch``; returns detached losses.
-        Nothing is applied when a loss or gradient is non-finite (the state stays good)."""
+        A non-finite loss or gradient of the agent's own groups stops it before any of their
+        optimizer steps (the doubly-robust augmenter, when there is one, has stepped by then)."""
         name, step = type(self.loss).__name__, self.num_updates
         check_finite("reward", batch.get(("next", "reward")), name, step)
         aux = None
@@ -180,6 +181,9 @@ class OffPolicyAgent(nn.Module):
         self.loss.load_state_dict(state["loss"])
         for g in self.groups:
             g.optimizer.load_state_dict(state["optimizers"][g.name])
+            if self.config is not None:  # the saved groups carry the old run's setting
+                for group in g.optimizer.param_groups:
+                    group["fused"] = self.config.fused_optimizer or None
         self.num_updates = int(state["num_updates"])
         if self.critic_target_augmenter is not None:
             self.critic_target_augmenter.load_state_dict(state["critic_target_augmenter"])

@@ -154,6 +154,8 @@ def _plot(args) -> int:
     for spec in args.hline or []:
         label, _, value = spec.partition("=")
         panel, _, name = label.rpartition("/")  # env/label: a line in that env's panel only
+        if panel and panel not in panels:
+            raise SystemExit(f"--hline {spec!r}: no panel {panel!r} (panels: {', '.join(panels)})")
         for title in ([panel] if panel else list(panels)):
             hlines.setdefault(title, {})[name] = float(value)
     out = plot_panels(panels, args.out, column=args.column, hlines=hlines)

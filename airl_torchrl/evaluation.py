@@ -40,8 +40,9 @@ def evaluate(env: EnvBase, policy: Callable, episodes: int = 10, max_steps: int 
             if critic is not None:
                 q, g, valid = critic_vs_monte_carlo(rollout, critic, gamma)
                 q_minus_g.append((q - g)[valid])
-                q0.append(float(q[0]))
-                g0.append(float(g[0]))
+                if valid[0]:  # G_0 is trustworthy
+                    q0.append(float(q[0]))
+                    g0.append(float(g[0]))
     r = torch.tensor(returns)
     out = {"return": float(r.mean()), "return_std": float(r.std(unbiased=False)),
            "length": float(sum(lengths) / len(lengths))}
@@ -51,7 +52,8 @@ def evaluate(env: EnvBase, policy: Callable, episodes: int = 10, max_steps: int 
         err = torch.cat(q_minus_g)
         out.update(critic_bias=float(err.mean()) if err.numel() else float("nan"),
                    critic_error_std=float(err.std(unbiased=False)) if err.numel() else float("nan"),
-                   critic_q0=sum(q0) / len(q0), mc_return0=sum(g0) / len(g0))
+                   critic_q0=sum(q0) / len(q0) if q0 else float("nan"),
+                   mc_return0=sum(g0) / len(g0) if g0 else float("nan"))
     return out
 
 
@@ -60,6 +62,8 @@ def critic_vs_monte_carlo(rollout: TensorDictBase, critic: Callable, gamma: floa
     """Q(s_t, a_t), the discounted return-to-go G_t of one episode, and which t have a trustworthy
     G_t: all of them when the episode terminated; when it was truncated only those at least
     ``log(0.01)/log(gamma)`` steps before the end (the missing tail weighs < 1% there)."""
+    if not 0 <= gamma < 1:
+        raise ValueError(f"gamma must be in [0, 1), got {gamma}")
     r = rollout["next", "reward"].reshape(-1).double()
     g = torch.empty_like(r)
     acc = 0.0
@@ -69,6 +73,7 @@ def critic_vs_monte_carlo(rollout: TensorDictBase, critic: Callable, gamma: floa
     q = critic(rollout).reshape(-1).double()
     valid = torch.ones_like(g, dtype=torch.bool)
     if not bool(rollout["next", "terminated"].reshape(-1)[-1]):
-        horizon = math.ceil(math.log(0.01) / math.log(gamma)) if gamma > 0 else 1
-        valid[max(r.numel() - horizon, 0):] = False
+        horizon = math.ceil(math.log(0.01) / math.log(gamma)) if gamma > 0 else 0
+        if horizon:
+            valid[max(r.numel() - horizon, 0):] = False
     return q, g, valid

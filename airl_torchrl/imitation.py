@@ -117,6 +117,9 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     from airl_torchrl.experiment import build_run_parts, to_dict
 
     cfg = to_dict(cfg)
+    if cfg["trainer"].get("eval_critic"):
+        raise ValueError("trainer.eval_critic: the critic learns the discriminator's reward, the "
+                         "Monte-Carlo return is the env's; not comparable")
     absorbing = bool(cfg.get("absorbing", True))
     dcfg = discriminator_config(cfg["discriminator"])
     if dcfg.method == "airl" and cfg["agent"].get("algorithm", "sac") != "sac":

@@ -44,6 +44,9 @@ def run_quickstart(cfg: Mapping) -> dict:
     from airl_torchrl.transfer import run_transfer
 
     cfg = to_dict(cfg)
+    if cfg["transfer"].get("reward"):
+        raise ValueError("the quickstart learns its own reward; to transfer a given reward.pt use "
+                         "recipes/ch5_transfer.py transfer.reward=...")
     if cfg.pop("smoke", False):
         cfg["trainer"] = {**cfg["trainer"], **SMOKE}
         cfg["transfer"]["trainer"] = {**(cfg["transfer"].get("trainer") or {}),
@@ -52,9 +55,12 @@ def run_quickstart(cfg: Mapping) -> dict:
     t0 = time.perf_counter()
     summary = run_transfer(cfg)
     src = summary["source"]
-    env = make_env(src, seed=0)
-    summary["expert_return_source"] = evaluate(env, load_policy(expert_path(src), env),
-                                               int(cfg["trainer"]["eval_episodes"]))["return"]
+    try:
+        env = make_env(src, seed=0)
+        summary["expert_return_source"] = evaluate(env, load_policy(expert_path(src), env),
+                                                   int(cfg["trainer"]["eval_episodes"]))["return"]
+    except FileNotFoundError:  # no shipped expert for this source env: no row for it
+        summary["expert_return_source"] = None
     run_dir = Path(cfg["run_dir"])
     table = results_table(summary)
     seeds = [r["seed"] for r in summary["seeds"]]

@@ -1,7 +1,7 @@
 """The one training loop of the project.
 
-Collect with a TorchRL :class:`~torchrl.collectors.Collector` (random actions during warm-up),
-store in a TorchRL replay buffer, and run the *update phases*: callables that sample and update
+Collect with a TorchRL :class:`~torchrl.collectors.Collector` or, with ``collector="direct"``,
+by stepping the env in the loop (random actions during warm-up), store in a TorchRL replay buffer, and run the *update phases*: callables that sample and update
 (SAC's update by default; AIRL/DAC put a discriminator phase before it). Two schedules:
 
 - ``step``: after each env step, every phase runs ``utd_ratio`` times (DAC's per-step schedule);
@@ -103,6 +103,9 @@ class DirectStepper:
     the env's keys and the action (not the policy's intermediate outputs such as loc/scale)."""
 
     def __init__(self, env: EnvBase, policy: Callable, total_frames: int, random_frames: int = 0):
+        if tuple(env.batch_size):
+            raise ValueError(f"collector='direct' steps one unbatched env; this env has batch size "
+                             f"{tuple(env.batch_size)} (use collector='torchrl')")
         self.env, self.policy = env, policy
         self.total_frames, self.random_frames = total_frames, random_frames
         self.keys = list(env.fake_tensordict().keys(True, True))
@@ -132,6 +135,12 @@ class Trainer:
                  extra_eval_rewards: Mapping[str, Callable] | None = None,
                  extra_state: Mapping[str, object] | None = None,
                  checkpoint_meta: Mapping | None = None):
+        algorithm = agent.config.algorithm if agent.config is not None else None
+        if cfg.eval_critic and algorithm not in ("td3", "ddpg"):
+            # SAC's soft Q includes the entropy bonus of its stochastic policy: it is not the
+            # return of the deterministic evaluation policy
+            raise ValueError("eval_critic compares a deterministic policy's critic with its "
+                             f"Monte-Carlo return: TD3 or DDPG only, got {algorithm!r}")
         self.cfg = cfg
         self.env, self.eval_env, self.agent = env, eval_env, agent
         self.run_dir = Path(run_dir)

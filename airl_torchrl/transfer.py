@@ -64,6 +64,9 @@ def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_
     from airl_torchrl.experiment import build_run_parts
 
     check_transfer_config(cfg)
+    if cfg["trainer"].get("eval_critic"):
+        raise ValueError("trainer.eval_critic: the critic learns the transferred reward, the "
+                         "Monte-Carlo return is the env's; not comparable")
     t = cfg["transfer"]
     target, device = t["env_id"], cfg["env"].get("device", "cpu")
     reward = load_reward_artifact(reward_path)
@@ -123,7 +126,6 @@ def run_transfer(cfg: Mapping) -> dict:
             row.update(imitation_return_source=final["return"],
                        imitation_env_steps=int(final.get("step", cfg["trainer"]["total_steps"])),
                        imitation_seconds=time.perf_counter() - t0)
-        t0 = time.perf_counter()
         trainer = build_transfer_run(cfg, seed, seed_dir / "transfer", reward_path, policy_path)
         if cfg.get("resume", False):
             trainer.resume()
@@ -131,6 +133,7 @@ def run_transfer(cfg: Mapping) -> dict:
             imitation = load_policy(policy_path, trainer.eval_env)
             row["imitation_return_target"] = evaluate(trainer.eval_env, imitation,
                                                       int(cfg["trainer"]["eval_episodes"]))["return"]
+        t0 = time.perf_counter()
         final = trainer.train()
         row.update({"transfer_return": final["return"], "transfer_return_learned": final["return_learned"],
                     "env_steps": trainer.env_steps, "transfer_seconds": time.perf_counter() - t0})

@@ -11,7 +11,7 @@ Loops, each one gradient update per env step after a random warm-up, batch 256, 
   sb3_sac  Stable-Baselines3 SAC with its defaults (the baseline a user would pick instead)
 Settings of our loops (``--settings``): ``plain`` (TorchRL Collector, eager update, for-loop
 Adam), each speed lever alone (``direct``, ``fused``, ``compile``, ``bf16``), ``fast`` (the
-levers that keep the plain numbers: direct + fused) and ``fast_bf16`` / ``fast_compile``. Each (loop, setting) is built once, warmed up (random steps,
+levers that keep the plain path's transitions and updates: direct + fused) and ``fast_bf16`` / ``fast_compile``. Each (loop, setting) is built once, warmed up (random steps,
 then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
 ``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory.
@@ -33,7 +33,7 @@ LEVERS = {
     "fused": {"agent.fused_optimizer": True},
     "compile": {"agent.compile": True},
     "bf16": {"agent.bf16": True},
-    # the levers that keep the plain path's numbers exactly, then with bf16 / compile on top
+    # the levers that keep the plain path's transitions and updates, then bf16 / compile on top
     "fast": {"trainer.collector": "direct", "agent.fused_optimizer": True},
     "fast_bf16": {"trainer.collector": "direct", "agent.fused_optimizer": True, "agent.bf16": True},
     "fast_compile": {"trainer.collector": "direct", "agent.fused_optimizer": True,

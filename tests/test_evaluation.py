@@ -32,20 +32,50 @@ def test_monte_carlo_returns_and_valid_steps_by_hand():
     assert valid.tolist() == [True] * (10 - horizon) + [False] * horizon
 
 
-@pytest.mark.parametrize("algorithm", ["sac", "td3", "ddpg"])
-def test_critic_estimate_is_the_first_critic(algorithm):
+def test_gamma_outside_zero_one_is_refused():
+    ep = _episode([1.0, 2.0], terminated=False)
+    with pytest.raises(ValueError, match="gamma"):
+        critic_vs_monte_carlo(ep, lambda td: td["q"], gamma=1.0)
+    _, g, valid = critic_vs_monte_carlo(ep, lambda td: td["q"], gamma=0.0)
+    assert valid.all() and torch.equal(g, torch.tensor([1.0, 2.0], dtype=torch.double))
+
+
+@pytest.mark.parametrize("algorithm", ["td3", "ddpg"])
+def test_critic_estimate_is_the_trained_first_critic(algorithm):
+    from airl_torchrl.trainer import make_replay_buffer
+
     env = make_env("Pendulum-v1", seed=0)
-    agent = make_agent(env, AgentConfig(algorithm=algorithm, hidden=(16, 16)))
+    agent = make_agent(env, AgentConfig(algorithm=algorithm, hidden=(16, 16), tau=0.5))
+    rb = make_replay_buffer(1000, 32)
+    rb.extend(env.rollout(200, break_when_any_done=False))
+    for _ in range(4):
+        agent.update(rb.sample())
     td = env.rollout(5, agent.policy_eval)
     q = agent.critic_estimate(td)
     assert q.shape == (5, 1)
     loss = agent.loss
-    net = loss.value_network if algorithm == "ddpg" else loss.qvalue_network
-    params = loss.value_network_params if algorithm == "ddpg" else loss.qvalue_network_params[0]
-    with params.to_module(net):
-        expected = net(td.select(*net.in_keys).clone()).get(net.out_keys[0])
-    assert torch.equal(q, expected)
+    if algorithm == "ddpg":
+        net, online, target = loss.value_network, loss.value_network_params, loss.target_value_network_params
+    else:
+        net, online, target = (loss.qvalue_network, loss.qvalue_network_params[0],
+                               loss.target_qvalue_network_params[0])
+    with target.to_module(net):
+        q_target = net(td.select(*net.in_keys).clone()).get(net.out_keys[0])
+    assert not torch.allclose(q, q_target)  # the online critic, not its target
+    if algorithm == "td3":  # and the first of the twins
+        with loss.qvalue_network_params[1].to_module(net):
+            q_twin = net(td.select(*net.in_keys).clone()).get(net.out_keys[0])
+        assert not torch.allclose(q, q_twin)
     m = evaluate(env, agent.policy_eval, episodes=2, max_steps=20, critic=agent.critic_estimate,
                  gamma=0.5)  # horizon 7 < 20 steps: some G_t are trusted
     assert {"critic_bias", "critic_error_std", "critic_q0", "mc_return0"} <= set(m)
-    assert math.isfinite(m["critic_bias"]) and m["critic_error_std"] >= 0
+    assert math.isfinite(m["critic_bias"]) and math.isfinite(m["critic_q0"])
+
+
+def test_eval_critic_is_refused_for_sac(tmp_path):
+    from airl_torchrl.trainer import Trainer, TrainerConfig
+
+    env = make_env("Pendulum-v1", seed=0)
+    agent = make_agent(env, AgentConfig(hidden=(16, 16)))
+    with pytest.raises(ValueError, match="TD3 or DDPG only"):
+        Trainer(TrainerConfig(eval_critic=True), env, env, agent, tmp_path)

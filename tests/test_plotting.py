@@ -95,3 +95,12 @@ def test_ch4_report_table_on_synthetic_runs(tmp_path):
     # td3: finals 2 and 4; curve std (0.5 at 100, 1.0 at 200) -> 0.75; bias -1 and 1; Q0 std 1
     assert "| E-v0 | td3 | 2 | 200 | 3.0 +- 1.0 | 0.8 | 0.00 +- 1.00 | 0.50 | 1.00 (0.00) |" in md
     assert "| E-v0 | dr_td3_advantage | 2 | 200 | 3.0 +- 1.0 | 0.8 | 0.00 +- 0.00 | 0.50 | 0.00 (0.00) |" in md
+
+
+def test_plot_cli_refuses_a_reference_line_for_an_unknown_panel(tmp_path):
+    from airl_torchrl.cli import main
+
+    fake_run(tmp_path / "A-v0" / "td3" / "s0", [1.0, 2.0])
+    with pytest.raises(SystemExit, match="no panel 'B-v0'"):
+        main(["plot", "--runs", f"A-v0/td3={tmp_path}/A-v0/td3/*/eval.csv",
+              "--out", str(tmp_path / "f.png"), "--hline", "B-v0/expert=1"])

@@ -25,3 +25,15 @@ def test_quickstart_smoke_writes_its_table_and_plot(tmp_path):
     for stage in ("imitation", "transfer"):  # a progress bar per stage
         assert f"{stage}: 100%" in out.stderr
     assert (run / "seed_0" / "imitation" / "reward.pt").is_file()
+
+
+def test_quickstart_refuses_a_given_reward(tmp_path):
+    import pytest
+
+    from airl_torchrl.cli import compose
+    from airl_torchrl.quickstart import run_quickstart
+
+    cfg = compose("quickstart", [f"run_dir={tmp_path}", "transfer.reward=some/reward.pt"])
+    with pytest.raises(ValueError, match="learns its own reward"):
+        run_quickstart(cfg)
+    assert not any(tmp_path.iterdir())  # refused before any run folder content

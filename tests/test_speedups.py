@@ -24,25 +24,30 @@ def _agent_and_batch(seed=0, **overrides):
 
 
 def _run(agent, batches, seed=3):
+    """Losses of each update and the parameter change of all updates together."""
+    p0 = torch.cat([p.detach().reshape(-1) for p in agent.loss.parameters()])
     torch.manual_seed(seed)  # SAC's actions are sampled: the same noise on both paths
     losses = [agent.update(b.clone()) for b in batches]
     params = torch.cat([p.detach().reshape(-1) for p in agent.loss.parameters()])
-    return losses, params
+    return losses, params - p0
 
 
-def _compare(fast, plain, atol, keys=("loss_actor", "loss_qvalue")):
-    (lf, pf), (lp, pp) = fast, plain
+def _compare(fast, plain, atol, keys=("loss_actor", "loss_qvalue"), step_rtol=None):
+    """Same losses within ``atol``; the same parameter *change* within ``step_rtol`` of its norm
+    (the change is ~1e-3 per entry: comparing parameters themselves could not fail)."""
+    (lf, df), (lp, dp) = fast, plain
     for a, b in zip(lf, lp):
         for k in keys:
             assert torch.allclose(a[k], b[k], rtol=atol, atol=atol), (k, a[k], b[k])
-    assert torch.allclose(pf, pp, rtol=atol, atol=atol)
+    assert dp.norm() > 0
+    assert (df - dp).norm() <= (step_rtol or atol) * dp.norm(), float((df - dp).norm() / dp.norm())
 
 
 @pytest.mark.parametrize("algorithm", ["sac", "td3"])
 def test_fused_adam_gives_the_plain_updates(algorithm):
     plain = _run(*_agent_and_batch(algorithm=algorithm, fused_optimizer=False))
     fused = _run(*_agent_and_batch(algorithm=algorithm, fused_optimizer=True))
-    _compare(fused, plain, 1e-5)
+    _compare(fused, plain, 1e-5, step_rtol=1e-4)  # equal up to float rounding, not bitwise
 
 
 def test_compiled_update_gives_the_eager_losses_and_parameters(monkeypatch):
@@ -50,9 +55,14 @@ def test_compiled_update_gives_the_eager_losses_and_parameters(monkeypatch):
 
     # compiled code draws SAC's action noise from its own RNG unless told to use eager's
     monkeypatch.setattr(inductor_config, "fallback_random", True)
+    from torch._dynamo.utils import counters
+
+    counters.clear()
     plain = _run(*_agent_and_batch(fused_optimizer=False))
+    assert not counters["stats"]["unique_graphs"]
     compiled = _run(*_agent_and_batch(fused_optimizer=False, compile=True))
-    _compare(compiled, plain, 1e-4)
+    assert counters["stats"]["unique_graphs"] >= 1  # the update did run through dynamo
+    _compare(compiled, plain, 1e-4, step_rtol=1e-3)
 
 
 def test_bf16_autocast_stays_within_bf16_tolerance():
@@ -60,28 +70,43 @@ def test_bf16_autocast_stays_within_bf16_tolerance():
     plain = _run(agent, batches)
     agent16, batches16 = _agent_and_batch(bf16=True)
     fast = _run(agent16, batches16)
-    _compare(fast, plain, 5e-2)
+    # autocast engaged: bf16 rounding shows in every loss, within bf16's ~3 significant digits
+    assert all(not torch.equal(f[k], p[k]) for f, p in zip(fast[0], plain[0])
+               for k in ("loss_actor", "loss_qvalue"))
+    _compare(fast, plain, 5e-2, step_rtol=0.25)
     # the master weights stay fp32
     assert all(p.dtype == torch.float32 for p in agent16.loss.parameters())
 
 
-def test_direct_stepping_yields_the_collectors_transitions():
+@pytest.mark.parametrize("algorithm", ["td3", "sac"])
+def test_direct_stepping_yields_the_collectors_transitions(algorithm):
     def transitions(direct):
         torch.manual_seed(0)
         env = make_env("Pendulum-v1", seed=0)
-        # a deterministic policy: the Collector draws from the RNG when it is built
-        agent = make_agent(env, AgentConfig(algorithm="td3", hidden=(16, 16)))
-        frames = (DirectStepper(env, agent.policy_eval, 250, 10) if direct else  # past a reset (200)
-                  Collector(env, agent.policy_eval, frames_per_batch=1, total_frames=250,
+        agent = make_agent(env, AgentConfig(algorithm=algorithm, hidden=(16, 16)))
+        frames = (DirectStepper(env, agent.policy_explore, 250, 10) if direct else  # past a reset (200)
+                  Collector(env, agent.policy_explore, frames_per_batch=1, total_frames=250,
                             init_random_frames=10))
-        out = torch.cat([d.reshape(-1).select("observation", "action", ("next", "reward"),
-                                               ("next", "observation")) for d in frames])
+        torch.manual_seed(1)  # after building: the Collector draws from the RNG when it is built
+        keys = list(env.fake_tensordict().keys(True, True))
+        out = torch.cat([d.reshape(-1).select(*keys) for d in frames])
         frames.shutdown()
-        return out
+        with torch.no_grad():
+            greedy = agent.policy_eval(out.select("observation").clone())["action"]
+        return out, greedy
 
-    a, b = transitions(True), transitions(False)
-    for key in ("observation", "action", ("next", "reward"), ("next", "observation")):
-        assert torch.allclose(a[key], b[key]), key
+    (a, greedy), (b, _) = transitions(True), transitions(False)
+    for key in a.keys(True, True):  # every env key: observations, rewards, done flags, counters
+        assert torch.equal(a[key], b[key]), key
+    assert not torch.allclose(a["action"][10:], greedy[10:])  # exploration (RANDOM mode) is on
+
+
+def test_direct_stepping_refuses_a_batched_env():
+    from torchrl.envs import SerialEnv
+
+    env = SerialEnv(2, lambda: make_env("Pendulum-v1"))
+    with pytest.raises(ValueError, match="unbatched"):
+        DirectStepper(env, lambda td: td, 10)
 
 
 def test_trainer_with_direct_stepping_trains_and_counts_episodes(tmp_path):
@@ -97,3 +122,11 @@ def test_trainer_with_direct_stepping_trains_and_counts_episodes(tmp_path):
     assert agent.num_updates == 351  # one per step from env step 100 on
     with pytest.raises(ValueError, match="collector must be one of"):
         TrainerConfig(collector="fast")
+
+
+def test_resuming_keeps_the_configured_fused_setting():
+    saved, _ = _agent_and_batch(fused_optimizer=False)
+    state = saved.state_dict_full()
+    agent, _ = _agent_and_batch(fused_optimizer=True)
+    agent.load_state_dict_full(state)
+    assert all(group["fused"] for g in agent.groups for group in g.optimizer.param_groups)

@@ -52,7 +52,7 @@ trainer:
   checkpoint_every: null
   log_every: 1000
   frames_per_batch: 1
-  collector: direct      # direct (step the env in the loop: the Collector's transitions, 1.2x faster) | torchrl (a TorchRL Collector)
+  collector: direct      # direct (step the env in the loop: the Collector's transitions, 1.1x faster) | torchrl (a TorchRL Collector)
   progress: true
   save_buffer: true     # checkpoints carry the replay buffer (needed to resume)
 seeds: [0]
