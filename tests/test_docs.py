@@ -34,7 +34,9 @@ def documented_commands():
         for block in re.findall(r"```bash\n(.*?)```", doc.read_text(), re.S):
             for line in block.replace("\\\n", " ").splitlines():
                 line = line.strip()
-                if re.match(r"(python (\.\./)?recipes/ch\w+\.py|airl-torchrl (imitate|transfer|experts))\b", line):
+                m = re.match(r"python (\.\./)?recipes/(\w+\.py)|airl-torchrl (imitate|transfer|experts)\b", line)
+                # the hydra recipes (not argparse scripts such as ch4_report.py or bench_loops.py)
+                if m and (m.group(3) or 'config_name="' in (ROOT / "recipes" / m.group(2)).read_text()):
                     yield doc.name, line
 
 
