@@ -36,6 +36,9 @@ from airl_torchrl.evaluation import evaluate
 from airl_torchrl.guard import DivergenceError
 from airl_torchrl.io import load_latest_checkpoint, save_checkpoint
 from airl_torchrl.logger import RunLogger
+from airl_torchrl.transforms.absorbing import AbsorbingState
+
+ABSORBING_COUNT = AbsorbingState.COUNT_KEY
 
 SCHEDULES = ("step", "episode")
 COLLECTORS = ("torchrl", "direct")
@@ -182,7 +185,10 @@ class Trainer:
             done = data["next", "done"].reshape(-1)
             if not done.any():
                 return 0
-            n = int(data["next", "step_count"].reshape(-1)[done].sum())
+            n = data["next", "step_count"].reshape(-1)[done]
+            if ("next", ABSORBING_COUNT) in data.keys(True):  # T env steps, not T + the s_a steps
+                n = n - data["next", ABSORBING_COUNT].reshape(-1)[done]
+            n = int(n.sum())
         if not ready:
             return 0
         self._pending_utd += n * cfg.utd_ratio

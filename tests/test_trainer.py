@@ -149,3 +149,26 @@ def test_non_finite_loss_names_the_loss(tmp_path):
     batch["observation"][3, 0] = float("inf")
     with pytest.raises(DivergenceError, match="non-finite loss_(actor|qvalue) in SACLoss at update 0"):
         trainer.agent.update(batch)
+
+
+def test_episode_schedule_counts_env_steps_not_absorbing_steps(tmp_path):
+    from airl_torchrl.transforms import AbsorbingState
+
+    seed_everything(0)
+    env = make_env("Hopper-v5", seed=0, transforms=[AbsorbingState()])  # random actions fall fast
+    agent = make_agent(env, AgentConfig(hidden=(16, 16)))
+    calls = []
+    phases = [("disc", lambda: calls.append("d") or TensorDict()),
+              ("gen", lambda: calls.append("g") or TensorDict())]
+    # no warm-up: every episode's block counts (the untrained actor falls within ~20-50 steps)
+    cfg = TrainerConfig(total_steps=200, warmup_steps=0, batch_size=1, eval_every=10**6,
+                        eval_episodes=1, progress=False, save_buffer=False, schedule="episode")
+    trainer = Trainer(cfg, env, make_env("Hopper-v5", transforms=[AbsorbingState()]), agent,
+                      tmp_path, phases=phases)
+    trainer.train()
+    data = trainer.replay_buffer[:]
+    done = data["next", "done"].reshape(-1)
+    real = (data["next", "step_count"] - data["next", "absorbing_count"]).reshape(-1)[done]
+    assert (data["next", "absorbing_count"].reshape(-1)[done] == 1).all()  # one s_a step each
+    assert "".join(calls) == "".join("d" * int(t) + "g" * int(t) for t in real)
+    assert len(real) >= 3
