@@ -104,11 +104,10 @@ def peak_memory(env_id: str, buffer_transitions: int, threads: int) -> dict:
     """Peak RSS of a SAC run whose replay buffer holds ``buffer_transitions`` real transitions."""
     with tempfile.TemporaryDirectory() as tmp:
         trainer = build_trainer("sac", env_id, "fast", 1000, threads, tmp)
-        trainer.cfg.buffer_size = buffer_transitions
         from airl_torchrl.trainer import make_replay_buffer
 
+        # the default update phase samples from trainer.replay_buffer when it runs
         trainer.replay_buffer = make_replay_buffer(buffer_transitions, trainer.cfg.batch_size)
-        trainer.phases = [("agent", lambda: trainer.agent.update(trainer.replay_buffer.sample()))]
         trainer.cfg.total_steps = 2000
         trainer.train()  # 1000 random steps then 1000 updates
         chunk = trainer.replay_buffer.storage[: len(trainer.replay_buffer)].clone()
