@@ -71,6 +71,9 @@ class AgentConfig:
     compile: bool = False
     bf16: bool = False
     fused_optimizer: bool = True
+    # SAC's loss: "torchrl" (SACLoss) or "fast" (FastSACLoss: SACLoss' parameters and losses,
+    # a hand-written forward; Gaussian actor only, the MCP actor always uses SACLoss)
+    sac_loss: str = "torchrl"
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -82,6 +85,8 @@ class AgentConfig:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if self.actor_every < 1:
             raise ValueError(f"actor_every must be >= 1, got {self.actor_every}")
+        if self.sac_loss not in ("torchrl", "fast"):
+            raise ValueError(f"sac_loss must be 'torchrl' or 'fast', got {self.sac_loss!r}")
         if self.actor not in ("gaussian", "mcp"):
             raise ValueError(f"actor must be 'gaussian' or 'mcp', got {self.actor!r}")
         if self.actor == "mcp":
@@ -220,9 +225,16 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
     actor = make_actor(env, cfg, device)
     qvalue = make_qvalue(obs_spec, act_spec, **kw)
     if cfg.algorithm == "sac":
-        loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function=cfg.loss_function,
-                       alpha_init=cfg.alpha, fixed_alpha=not cfg.learn_alpha,
-                       target_entropy="auto", action_spec=act_spec, delay_qvalue=True)
+        sac_kw = dict(num_qvalue_nets=2, loss_function=cfg.loss_function, alpha_init=cfg.alpha,
+                      fixed_alpha=not cfg.learn_alpha, target_entropy="auto",
+                      action_spec=act_spec, delay_qvalue=True)
+        if cfg.sac_loss == "fast" and cfg.actor == "gaussian":
+            from airl_torchrl.objectives.sac_fast import FastSACLoss
+
+            loss = FastSACLoss(actor, qvalue, activation=cfg.activation, obs_key=cfg.obs_key,
+                               **sac_kw)
+        else:
+            loss = SACLoss(actor, qvalue, **sac_kw)
         # SACLoss stacks its own copies of the Q parameters: optimise what the loss holds.
         groups = [OptimGroup("actor", adam(_params(loss.actor_network_params), lr=cfg.lr),
                              ["loss_actor"], cfg.actor_every),

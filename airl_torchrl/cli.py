@@ -264,12 +264,20 @@ def one_line(err: BaseException) -> str:
 
 
 def console(argv: list[str] | None = None) -> int:
-    """The ``airl-torchrl`` command: :func:`main`, with input errors as one line and status 2."""
+    """The ``airl-torchrl`` command: :func:`main`, with input errors as one line and status 2
+    (a diverged training run: one line and status 1)."""
+    from airl_torchrl.guard import DivergenceError
+
     try:
         return main(argv)
     except KeyboardInterrupt:
         print("airl-torchrl: interrupted", file=sys.stderr)
         return 130
+    except DivergenceError as err:  # a training failure, not a wrong input
+        if os.environ.get("AIRL_TORCHRL_TRACEBACK"):
+            raise
+        print(f"airl-torchrl: training stopped: {one_line(err)}", file=sys.stderr)
+        return 1
     except input_errors() as err:
         if os.environ.get("AIRL_TORCHRL_TRACEBACK"):
             raise

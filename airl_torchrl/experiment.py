@@ -201,7 +201,7 @@ def train_seeds(cfg: Mapping, run_dir: Path, tag: str = "rl", save_policies: boo
                         "best_return": max(e["return"] for e in trainer.eval_history)})
         trainer.logger.close()
         print(f"[{tag}] {env_id} seed {seed}: final eval return {final['return']:.2f} "
-              f"({trainer.env_steps} env steps, {trainer.steps_per_second:.0f} steps/s)")
+              f"({trainer.progress_note()})")
     return results
 
 

@@ -242,7 +242,7 @@ def train_imitation(cfg: Mapping) -> dict:
         trainer.logger.close()
         print(f"[imitation] {cfg['env']['id']} seed {seed}: true return {final['return']:.2f}, "
               f"learned-reward return {final.get('return_learned', float('nan')):.2f} "
-              f"({trainer.env_steps} env steps, {trainer.steps_per_second:.0f} steps/s)")
+              f"({trainer.progress_note()})")
     summary = {"env_id": cfg["env"]["id"], "seeds": results, "command": command_line(), "config": cfg}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary

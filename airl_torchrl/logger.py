@@ -48,6 +48,17 @@ class RunLogger:
         new = not self.eval_path.exists()
         if self._eval_fields is None:
             self._eval_fields = list(row) if new else next(csv.reader(open(self.eval_path)))
+        added = [k for k in row if k not in self._eval_fields]
+        if added and not new:  # a column appears (e.g. eval_critic switched on at resume)
+            with open(self.eval_path, newline="") as f:
+                old_rows = list(csv.DictReader(f))
+            self._eval_fields += added
+            with open(self.eval_path, "w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=self._eval_fields)
+                writer.writeheader()
+                writer.writerows(old_rows)  # earlier rows leave the new columns empty
+        elif added:
+            self._eval_fields += added
         with open(self.eval_path, "a", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=self._eval_fields, extrasaction="ignore")
             if new:
@@ -75,4 +86,5 @@ class RunLogger:
 
 def read_eval_csv(path: str | os.PathLike) -> list[dict[str, float]]:
     with open(path, newline="") as f:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        return [{k: float(v) if v != "" else float("nan") for k, v in row.items()}
+                for row in csv.DictReader(f)]

@@ -164,6 +164,13 @@ class Trainer:
         self.steps_per_second = float("nan")
         self._last_buffer_dir: str | None = None
 
+    def progress_note(self) -> str:
+        """'N env steps, X steps/s' for the end-of-run line (a resumed, already complete run
+        took no new steps: it says so instead of nan)."""
+        if math.isnan(self.steps_per_second):
+            return f"{self.env_steps} env steps, already complete"
+        return f"{self.env_steps} env steps, {self.steps_per_second:.0f} steps/s"
+
     # ------------------------------------------------------------------ updates
     def _run_phases(self, n_updates: int) -> None:
         if self.cfg.schedule == "step":

@@ -4,14 +4,16 @@
     python recipes/bench_loops.py --env Hopper-v5 --steps 1000 --repeats 3 --threads 2
 
 Loops, each one gradient update per env step after a random warm-up, batch 256, 256x256 networks:
-  sac      our SAC (Trainer + TorchRL SACLoss)
+  sac      our SAC (Trainer + TorchRL SACLoss, or FastSACLoss with the sac_loss lever)
   airl     off-policy AIRL: one discriminator update (with gradient penalty) + one SAC update on
            batches relabeled by the current reward, per env step
   dac_td3  DAC with a TD3 generator, per-step schedule
   sb3_sac  Stable-Baselines3 SAC with its defaults (the baseline a user would pick instead)
 Settings of our loops (``--settings``): ``plain`` (TorchRL Collector, eager update, for-loop
-Adam), each speed lever alone (``direct``, ``fused``, ``compile``, ``bf16``), ``fast`` (the
-levers that keep the plain path's transitions and updates: direct + fused) and ``fast_bf16`` / ``fast_compile``. Each (loop, setting) is built once, warmed up (random steps,
+Adam, TorchRL SACLoss), each speed lever alone (``direct``, ``fused``, ``compile``, ``bf16``,
+``sac_loss``), ``fast`` (the levers that keep the plain path's transitions and updates: direct +
+fused + FastSACLoss) and ``fast_bf16`` / ``fast_compile``. Each (loop, setting) is built once,
+warmed up (random steps,
 then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
 ``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory.
@@ -33,12 +35,12 @@ LEVERS = {
     "fused": {"agent.fused_optimizer": True},
     "compile": {"agent.compile": True},
     "bf16": {"agent.bf16": True},
-    # the levers that keep the plain path's transitions and updates, then bf16 / compile on top
-    "fast": {"trainer.collector": "direct", "agent.fused_optimizer": True},
-    "fast_bf16": {"trainer.collector": "direct", "agent.fused_optimizer": True, "agent.bf16": True},
-    "fast_compile": {"trainer.collector": "direct", "agent.fused_optimizer": True,
-                     "agent.compile": True},
+    "sac_loss": {"agent.sac_loss": "fast"},  # FastSACLoss (SAC-generator loops only)
 }
+# the levers that keep the plain path's transitions and updates, then bf16 / compile on top
+LEVERS["fast"] = {**LEVERS["direct"], **LEVERS["fused"], **LEVERS["sac_loss"]}
+LEVERS["fast_bf16"] = {**LEVERS["fast"], **LEVERS["bf16"]}
+LEVERS["fast_compile"] = {**LEVERS["fast"], **LEVERS["compile"]}
 LOOPS = ("sac", "airl", "dac_td3", "sb3_sac")
 
 
@@ -48,7 +50,8 @@ def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int)
               "trainer.eval_episodes=1", "trainer.log_every=1000000000", "trainer.progress=false",
               "trainer.save_buffer=false", "logger.wandb=false", f"threads={threads}",
               # the plain baseline, whatever the configs' defaults; the levers override it
-              "agent.fused_optimizer=false", "trainer.collector=torchrl"]
+              "agent.fused_optimizer=false", "trainer.collector=torchrl",
+              "agent.sac_loss=torchrl"]
     if loop == "sac":
         name, extra = "experts", ["agent.lr=3e-4", "agent.actor_every=1", "agent.learn_alpha=true"]
     elif loop == "airl":

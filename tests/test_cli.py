@@ -90,3 +90,16 @@ def test_transfer_runs_from_the_shipped_reward(tmp_path, capsys):
     assert printed["target"] == "PointMazeRight-v0" and printed["seeds"][0]["env_steps"] == 200
     assert (run / "seed_0" / "transfer" / "eval.csv").is_file()
     assert not (run / "seed_0" / "imitation").exists()  # the reward was given
+
+
+def test_a_diverged_run_is_a_training_failure_not_an_input_error(monkeypatch, capsys):
+    import airl_torchrl.cli as cli
+    from airl_torchrl.guard import DivergenceError
+
+    def diverge(argv):
+        raise DivergenceError("loss_qvalue", "SACLoss", 17)
+
+    monkeypatch.setattr(cli, "main", diverge)
+    assert console(["imitate"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("airl-torchrl: training stopped: ") and "loss_qvalue" in err, err

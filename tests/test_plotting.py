@@ -104,3 +104,17 @@ def test_plot_cli_refuses_a_reference_line_for_an_unknown_panel(tmp_path):
     with pytest.raises(SystemExit, match="no panel 'B-v0'"):
         main(["plot", "--runs", f"A-v0/td3={tmp_path}/A-v0/td3/*/eval.csv",
               "--out", str(tmp_path / "f.png"), "--hline", "B-v0/expert=1"])
+
+
+def test_a_column_added_on_resume_extends_the_eval_csv(tmp_path):
+    from airl_torchrl.logger import read_eval_csv
+
+    log = RunLogger(tmp_path, use_wandb=False)
+    log.log_eval({"return": 1.0}, step=100)
+    log.close()
+    log = RunLogger(tmp_path, use_wandb=False)  # resumed, now with the critic's columns
+    log.log_eval({"return": 2.0, "critic_bias": 0.5}, step=200)
+    log.close()
+    rows = read_eval_csv(tmp_path / "eval.csv")
+    assert [r["return"] for r in rows] == [1.0, 2.0]
+    assert np.isnan(rows[0]["critic_bias"]) and rows[1]["critic_bias"] == 0.5

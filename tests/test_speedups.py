@@ -130,3 +130,93 @@ def test_resuming_keeps_the_configured_fused_setting():
     agent, _ = _agent_and_batch(fused_optimizer=True)
     agent.load_state_dict_full(state)
     assert all(group["fused"] for g in agent.groups for group in g.optimizer.param_groups)
+
+
+def _with_terminal_steps(batches):
+    """Pendulum never terminates: mark some transitions terminal so y's (1 - d) is exercised."""
+    out = []
+    for i, b in enumerate(batches):
+        b = b.clone()
+        b["next", "terminated"][i::4] = True
+        out.append(b)
+    return out
+
+
+@pytest.mark.parametrize("learn_alpha", [True, False])
+def test_fast_sac_loss_gives_sacloss_losses_and_updates(learn_alpha):
+    from airl_torchrl.objectives.sac_fast import FastSACLoss
+
+    agent, batches = _agent_and_batch(learn_alpha=learn_alpha, fused_optimizer=False)
+    fast_agent, _ = _agent_and_batch(learn_alpha=learn_alpha, fused_optimizer=False,
+                                     sac_loss="fast")
+    assert isinstance(fast_agent.loss, FastSACLoss) and not isinstance(agent.loss, FastSACLoss)
+    batches = _with_terminal_steps(batches)
+    assert any(b["next", "terminated"].any() for b in batches)
+    # Pendulum's bounds are [-2, 2]: the affine part of the squashing is exercised too
+    plain, fast = _run(agent, batches), _run(fast_agent, batches)
+    keys = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
+    _compare(fast, plain, 1e-5, keys=keys, step_rtol=1e-4)
+
+
+def test_fast_sac_loss_target_by_hand():
+    """y = r + gamma (1 - d) min_i[Q'_i(s', a') - alpha log pi(a'|s')] with a hand-drawn a'."""
+    agent, batches = _agent_and_batch(sac_loss="fast")
+    loss, b = agent.loss, _with_terminal_steps(batches)[0]
+    torch.manual_seed(5)
+    eps_next = torch.randn(b.shape[0], 1)
+    torch.manual_seed(5)
+    out = loss(b.clone())
+    with torch.no_grad():
+        a_next, lp_next = loss.policy(b["next", "observation"], eps_next)
+        q_next = loss.q_values(b["next", "observation"], a_next, loss.target_qvalue_network_params)
+        alpha = loss.log_alpha.exp()
+        y = (b["next", "reward"].squeeze(-1) + 0.99 * (~b["next", "terminated"].squeeze(-1)).float()
+             * (q_next - alpha * lp_next).min(0)[0])
+        q = loss.q_values(b["observation"], b["action"], loss.qvalue_network_params)
+    assert torch.allclose(out["loss_qvalue"], (q - y).pow(2).sum(0).mean(), atol=1e-5)
+
+
+def test_fast_and_torchrl_sac_checkpoints_are_interchangeable():
+    agent, _ = _agent_and_batch()
+    fast, _ = _agent_and_batch(seed=7, sac_loss="fast")
+    fast.load_state_dict_full(agent.state_dict_full())
+    for (k, a), b in zip(agent.loss.state_dict().items(), fast.loss.state_dict().values()):
+        assert torch.equal(a, b), k
+
+
+def test_fast_sac_loss_refuses_networks_it_cannot_read():
+    from airl_torchrl.modules.networks import make_qvalue, make_tanh_gaussian_actor
+    from airl_torchrl.objectives.sac_fast import FastSACLoss
+
+    env = make_env("Pendulum-v1")
+    obs, act = env.observation_spec["observation"], env.action_spec_unbatched
+    actor = make_tanh_gaussian_actor(obs, act, hidden=(8,), activation="tanh")
+    qvalue = make_qvalue(obs, act, hidden=(8,), activation="tanh")
+    FastSACLoss(actor, qvalue, activation="tanh", action_spec=act)  # matches: accepted
+    with pytest.raises(ValueError, match="differs from the TorchRL module"):
+        FastSACLoss(actor, qvalue, activation="relu", action_spec=act)
+
+
+def test_mcp_actor_keeps_torchrl_sacloss():
+    from torchrl.objectives import SACLoss
+
+    from airl_torchrl.objectives.sac_fast import FastSACLoss
+
+    env = make_env("Pendulum-v1")
+    agent = make_agent(env, AgentConfig(hidden=(16, 16), actor="mcp", mcp_primitives=2,
+                                        sac_loss="fast"))
+    assert isinstance(agent.loss, SACLoss) and not isinstance(agent.loss, FastSACLoss)
+    with pytest.raises(ValueError, match="sac_loss"):
+        AgentConfig(sac_loss="quick")
+
+
+def test_fast_sac_loss_compiles_and_gives_the_eager_numbers(monkeypatch):
+    import torch._inductor.config as inductor_config
+    from torch._dynamo.utils import counters
+
+    monkeypatch.setattr(inductor_config, "fallback_random", True)
+    counters.clear()
+    eager = _run(*_agent_and_batch(fused_optimizer=False, sac_loss="fast"))
+    compiled = _run(*_agent_and_batch(fused_optimizer=False, sac_loss="fast", compile=True))
+    assert counters["stats"]["unique_graphs"] >= 1
+    _compare(compiled, eager, 1e-4, step_rtol=1e-3)

@@ -26,10 +26,11 @@ agent:
   actor: gaussian          # gaussian | mcp (chapter 5: k Gaussian primitives, gating)
   mcp_primitives: 8
   mcp_composition: precision  # precision (MCP paper) | thesis (sigma in place of sigma^2)
-  # speed levers (docs/performance.md): compile the update, bf16 autocast, fused Adam
+  # speed levers (docs/performance.md): compile the update, bf16 autocast, fused Adam, SAC loss
   compile: false
   bf16: false
   fused_optimizer: true
+  sac_loss: fast           # fast (FastSACLoss: SACLoss' losses, hand-written forward, 1.4x) | torchrl
   doubly_robust: null      # chapter 4 (DDPG/TD3): advantage | q_only
   dr_hidden: [400, 400, 300]
 trainer:

@@ -1,0 +1,182 @@
+"""TorchRL's SAC loss with a hand-written forward: the same parameters, keys and losses as
+:class:`torchrl.objectives.SACLoss` (v2, twin critics, TD(0) target), computed with plain
+tensor ops instead of TensorDict plumbing, ``vmap`` and distribution objects.
+
+Why: on a CPU with 256x256 networks, about 80% of a SAC step is SACLoss' forward and backward,
+and a good part of that is overhead around small matrix products (docs/performance.md). Here
+the twin critics are one batched matmul per layer on their stacked parameters, and the
+tanh-Gaussian's sample and log-probability are three lines.
+
+It subclasses ``SACLoss``, so the parameter containers (``actor_network_params``, the stacked
+``qvalue_network_params``, ``target_qvalue_network_params``, ``log_alpha``), ``SoftUpdate``,
+checkpoints and the optimizers built on them are unchanged. At construction it checks, on a
+random batch, that its functional networks give what the TorchRL modules give, so an actor or
+critic of another structure is refused instead of silently mis-read.
+
+Differences from ``SACLoss``: it does not write ``td_error`` into the input batch (nothing of
+ours uses prioritized replay, and writing into the input makes a compiled update recompile);
+only ``reduction="mean"``.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import Tensor
+from torch.nn import functional as F
+from torchrl.objectives import SACLoss
+
+_LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+_ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh, "elu": F.elu, "leaky_relu": F.leaky_relu}
+
+
+def _layers(params: TensorDictBase) -> list[tuple[Tensor, Tensor]]:
+    """(weight, bias) of each Linear layer of an MLP's parameters, in order."""
+    flat = params.flatten_keys()
+    weights = [k for k in flat.keys() if k.endswith("weight")]
+    return [(flat[k], flat[k[: -len("weight")] + "bias"]) for k in weights]
+
+
+def mlp(x: Tensor, layers: list[tuple[Tensor, Tensor]], act) -> Tensor:
+    """A plain MLP: ``act`` between layers, none after the last."""
+    for i, (w, b) in enumerate(layers):
+        x = torch.addmm(b, x, w.t())
+        if i < len(layers) - 1:
+            x = act(x)
+    return x
+
+
+def twin_mlp(x: Tensor, layers: list[tuple[Tensor, Tensor]], act) -> Tensor:
+    """The stacked critics in one pass: ``x`` is [B, in] (shared) or [N, B, in]; weights are
+    [N, out, in]; returns [N, B, out]."""
+    n = layers[0][0].shape[0]
+    if x.dim() == 2:
+        x = x.expand(n, *x.shape)
+    for i, (w, b) in enumerate(layers):
+        x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+        if i < len(layers) - 1:
+            x = act(x)
+    return x
+
+
+class FastSACLoss(SACLoss):
+    """``SACLoss`` (same constructor) with a hand-written forward for our MLP actor
+    (:func:`~airl_torchrl.modules.networks.make_tanh_gaussian_actor`) and MLP critics on
+    ``[s, a]`` (:func:`~airl_torchrl.modules.networks.make_qvalue`).
+
+    Losses, per batch of B transitions (alpha = exp(log_alpha), held constant in each):
+      y = r + gamma (1 - terminated) * min_i [Q'_i(s', a') - alpha log pi(a'|s')], a' ~ pi(.|s')
+      loss_qvalue = mean_B sum_i (Q_i(s, a) - y)^2
+      loss_actor  = mean_B [alpha log pi(a~|s) - min_i Q_i(s, a~)], Q detached, a~ ~ pi(.|s)
+      loss_alpha  = mean_B [-log_alpha (log pi(a~|s) + target_entropy)]
+    log pi of the tanh-squashed Gaussian includes the tanh (and bounds) correction.
+    """
+
+    def __init__(self, *args, activation: str = "relu", obs_key: str = "observation",
+                 scale_mapping_bias: float = 1.0, scale_lb: float = 1e-4, **kwargs):
+        super().__init__(*args, **kwargs)
+        if activation not in _ACTIVATIONS:
+            raise ValueError(f"unknown activation {activation!r}; choose from {sorted(_ACTIVATIONS)}")
+        if self.reduction != "mean":
+            raise ValueError("FastSACLoss supports reduction='mean' only")
+        self._act = _ACTIVATIONS[activation]
+        self.obs_key = obs_key
+        # biased_softplus(bias, min_val=0.01) followed by clamp_min(scale_lb)
+        self._sp_min = 0.01
+        self._sp_shift = float(math.log(math.expm1(scale_mapping_bias - self._sp_min)))
+        self.scale_lb = scale_lb
+        action_spec = self._action_spec_of_actor()
+        low, high = action_spec.space.low, action_spec.space.high
+        self.register_buffer("_act_loc", ((high + low) / 2).float(), persistent=False)
+        self.register_buffer("_act_scale", ((high - low) / 2).float(), persistent=False)
+        self._check_matches_modules(action_spec, self.tensor_keys.action)
+
+    def _action_spec_of_actor(self):
+        spec = getattr(self.actor_network, "spec", None)
+        action = spec.get(self.tensor_keys.action, None) if spec is not None else None
+        if action is None:
+            raise ValueError("FastSACLoss needs an actor whose spec holds the action bounds")
+        return action
+
+    # ------------------------------------------------------------------ functional networks
+    def policy(self, obs: Tensor, eps: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """a ~ pi(.|s) (reparameterised with ``eps``, drawn when None) and log pi(a|s)."""
+        out = mlp(obs, _layers(self.actor_network_params), self._act)
+        loc, raw_scale = out.chunk(2, -1)
+        scale = (F.softplus(raw_scale + self._sp_shift) + self._sp_min).clamp_min(self.scale_lb)
+        if eps is None:
+            eps = torch.empty_like(loc).normal_()
+        z = loc + scale * eps
+        # log N(z; loc, scale) - log|d tanh(z)/dz| - log(bounds' half-width)
+        log_prob = (-0.5 * eps.pow(2) - scale.log() - _LOG_SQRT_2PI
+                    - 2.0 * (math.log(2.0) - z - F.softplus(-2.0 * z))
+                    - self._act_scale.log()).sum(-1)
+        eps_tanh = torch.finfo(z.dtype).resolution  # SafeTanh: keep the action off the bounds
+        action = torch.tanh(z).clamp(-1 + eps_tanh, 1 - eps_tanh) * self._act_scale + self._act_loc
+        return action, log_prob
+
+    def q_values(self, obs: Tensor, action: Tensor, params: TensorDictBase) -> Tensor:
+        """Q_i(s, a) of every stacked critic: [N, B]."""
+        return twin_mlp(torch.cat([obs, action], -1), _layers(params), self._act).squeeze(-1)
+
+    def _check_matches_modules(self, action_spec, action_key) -> None:
+        n_obs = self.actor_network_params.flatten_keys()[
+            next(k for k in self.actor_network_params.flatten_keys().keys() if k.endswith("weight"))
+        ].shape[-1]
+        obs = torch.randn(5, n_obs, device=self._act_loc.device)
+        td = TensorDict({self.obs_key: obs}, [5])
+        with torch.no_grad(), self.actor_network_params.to_module(self.actor_network):
+            dist = self.actor_network.get_dist(td)
+        eps = torch.randn(5, int(action_spec.shape[-1]))
+        with torch.no_grad():
+            mine_a, mine_lp = self.policy(obs, eps)
+            loc, scale = td.get("loc"), td.get("scale")
+            ref_z = loc + scale * eps
+            ref_a = dist.transforms[0](ref_z)
+            ref_lp = (torch.distributions.Normal(loc, scale).log_prob(ref_z)
+                      - dist.transforms[0].log_abs_det_jacobian(ref_z, ref_a)).sum(-1)
+            params0 = self.qvalue_network_params[0]
+            with params0.to_module(self.qvalue_network):
+                q_td = self.qvalue_network(TensorDict({self.obs_key: obs, action_key: ref_a}, [5]))
+            ref_q = q_td.get(self.tensor_keys.state_action_value).squeeze(-1)
+            mine_q = self.q_values(obs, ref_a, self.qvalue_network_params)[0]
+        for name, a, b in (("action", mine_a, ref_a), ("log-probability", mine_lp, ref_lp),
+                           ("Q-value", mine_q, ref_q)):
+            if a.shape != b.shape or not torch.allclose(a, b, atol=1e-4, rtol=1e-4):
+                raise ValueError(f"FastSACLoss: its {name} differs from the TorchRL module's; it "
+                                 "needs the MLP actor of make_tanh_gaussian_actor and MLP critics "
+                                 "on [s, a] (use SACLoss for other networks)")
+
+    # ------------------------------------------------------------------ the update's losses
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(self.obs_key)
+        action = tensordict.get(self.tensor_keys.action)
+        nxt = tensordict.get("next")
+        reward = nxt.get(self.tensor_keys.reward).squeeze(-1)
+        terminated = nxt.get(self.tensor_keys.terminated).squeeze(-1)
+        alpha = self._alpha
+        gamma = self.value_estimator.gamma
+        with torch.no_grad():  # same draw order as SACLoss: next state first, then the state
+            next_action, next_log_prob = self.policy(nxt.get(self.obs_key))
+            next_q = self.q_values(nxt.get(self.obs_key), next_action,
+                                   self.target_qvalue_network_params)
+            next_v = (next_q - alpha * next_log_prob).min(0)[0]
+            y = reward + gamma * (~terminated).to(next_v.dtype) * next_v
+        q = self.q_values(obs, action, self.qvalue_network_params)
+        loss_qvalue = (q - y).pow(2).sum(0).mean()
+
+        new_action, log_prob = self.policy(obs)
+        q_new = self.q_values(obs, new_action, self.qvalue_network_params.detach())
+        loss_actor = (alpha * log_prob - q_new.min(0)[0]).mean()
+        log_prob = log_prob.detach()
+        if self.target_entropy is not None:
+            loss_alpha = (-self.log_alpha * (log_prob + self.target_entropy)).mean()
+        else:
+            loss_alpha = torch.zeros((), device=log_prob.device)
+        return TensorDict({"loss_actor": loss_actor, "loss_qvalue": loss_qvalue,
+                           "loss_alpha": loss_alpha, "alpha": alpha,
+                           "entropy": -log_prob.mean()}, [])
+
+
+__all__ = ["FastSACLoss"]
