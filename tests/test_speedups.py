@@ -192,7 +192,11 @@ def test_fast_sac_loss_refuses_networks_it_cannot_read():
     obs, act = env.observation_spec["observation"], env.action_spec_unbatched
     actor = make_tanh_gaussian_actor(obs, act, hidden=(8,), activation="tanh")
     qvalue = make_qvalue(obs, act, hidden=(8,), activation="tanh")
-    FastSACLoss(actor, qvalue, activation="tanh", action_spec=act)  # matches: accepted
+    loss = FastSACLoss(actor, qvalue, activation="tanh", action_spec=act)  # matches: accepted
+    from torchrl.objectives import ValueEstimators
+
+    with pytest.raises(ValueError, match="TD\\(0\\) target only"):
+        loss.make_value_estimator(ValueEstimators.TDLambda)
     with pytest.raises(ValueError, match="differs from the TorchRL module"):
         FastSACLoss(actor, qvalue, activation="relu", action_spec=act)
 

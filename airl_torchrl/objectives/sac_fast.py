@@ -25,7 +25,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
 from torch.nn import functional as F
-from torchrl.objectives import SACLoss
+from torchrl.objectives import SACLoss, ValueEstimators
+from torchrl.objectives.utils import distance_loss
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 _ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh, "elu": F.elu, "leaky_relu": F.leaky_relu}
@@ -67,7 +68,7 @@ class FastSACLoss(SACLoss):
 
     Losses, per batch of B transitions (alpha = exp(log_alpha), held constant in each):
       y = r + gamma (1 - terminated) * min_i [Q'_i(s', a') - alpha log pi(a'|s')], a' ~ pi(.|s')
-      loss_qvalue = mean_B sum_i (Q_i(s, a) - y)^2
+      loss_qvalue = mean_B sum_i l(Q_i(s, a), y)    (l: loss_function, e.g. (Q - y)^2 for "l2")
       loss_actor  = mean_B [alpha log pi(a~|s) - min_i Q_i(s, a~)], Q detached, a~ ~ pi(.|s)
       loss_alpha  = mean_B [-log_alpha (log pi(a~|s) + target_entropy)]
     log pi of the tanh-squashed Gaussian includes the tanh (and bounds) correction.
@@ -98,6 +99,11 @@ class FastSACLoss(SACLoss):
         if action is None:
             raise ValueError("FastSACLoss needs an actor whose spec holds the action bounds")
         return action
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        if value_type not in (None, ValueEstimators.TD0):
+            raise ValueError(f"FastSACLoss computes the TD(0) target only, got {value_type}")
+        return super().make_value_estimator(value_type, **hyperparams)
 
     # ------------------------------------------------------------------ functional networks
     def policy(self, obs: Tensor, eps: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -164,7 +170,7 @@ class FastSACLoss(SACLoss):
             next_v = (next_q - alpha * next_log_prob).min(0)[0]
             y = reward + gamma * (~terminated).to(next_v.dtype) * next_v
         q = self.q_values(obs, action, self.qvalue_network_params)
-        loss_qvalue = (q - y).pow(2).sum(0).mean()
+        loss_qvalue = distance_loss(q, y.expand_as(q), loss_function=self.loss_function).sum(0).mean()
 
         new_action, log_prob = self.policy(obs)
         q_new = self.q_values(obs, new_action, self.qvalue_network_params.detach())
