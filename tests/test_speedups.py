@@ -224,3 +224,24 @@ def test_fast_sac_loss_compiles_and_gives_the_eager_numbers(monkeypatch):
     compiled = _run(*_agent_and_batch(fused_optimizer=False, sac_loss="fast", compile=True))
     assert counters["stats"]["unique_graphs"] >= 1
     _compare(compiled, eager, 1e-4, step_rtol=1e-3)
+
+
+def test_fast_sac_loss_keeps_output_layers_fp32_under_bf16():
+    """bf16 hidden layers, fp32 heads: the losses stay far closer to fp32 than SACLoss under
+    the same autocast (where the Q-values themselves come out of a bf16 matmul)."""
+    def losses(**kw):
+        agent, batches = _agent_and_batch(**kw)
+        out = []
+        for i, b in enumerate(batches):
+            b = b.clone()
+            b["next", "reward"] = b["next", "reward"] + 50.0  # Q ~ 50, not ~ 0
+            torch.manual_seed(i)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=kw.get("bf16", False)):
+                o = agent.loss(b)
+            out.append(torch.stack([o["loss_qvalue"], o["loss_actor"]]))
+        return torch.stack(out)
+
+    ref = losses(sac_loss="fast")
+    err = {name: ((losses(sac_loss=name, bf16=True) - ref).abs() / ref.abs()).max()
+           for name in ("torchrl", "fast")}
+    assert 0 < err["fast"] < err["torchrl"] / 10, err  # autocast engaged, 10x more precise

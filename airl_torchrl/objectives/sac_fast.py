@@ -13,6 +13,9 @@ checkpoints and the optimizers built on them are unchanged. At construction it c
 random batch, that its functional networks give what the TorchRL modules give, so an actor or
 critic of another structure is refused instead of silently mis-read.
 
+Under bf16 autocast (``AgentConfig.bf16``) the hidden layers run in bfloat16 and the output
+layers (Q-values, the Gaussian's parameters) in float32.
+
 Differences from ``SACLoss``: it does not write ``td_error`` into the input batch (nothing of
 ours uses prioritized replay, and writing into the input makes a compiled update recompile);
 only ``reduction="mean"``.
@@ -39,13 +42,21 @@ def _layers(params: TensorDictBase) -> list[tuple[Tensor, Tensor]]:
     return [(flat[k], flat[k[: -len("weight")] + "bias"]) for k in weights]
 
 
+def _last_layer_fp32(x: Tensor, w: Tensor, b: Tensor, op) -> Tensor:
+    """The output layer in float32 even under bf16 autocast: Q-values and the Gaussian's
+    parameters keep fp32 precision (bf16 rounds a Q of 300 by ~1); the layer is tiny."""
+    if torch.is_autocast_enabled(x.device.type):
+        with torch.autocast(x.device.type, enabled=False):
+            return op(b.float(), x.float(), w.float())
+    return op(b, x, w)
+
+
 def mlp(x: Tensor, layers: list[tuple[Tensor, Tensor]], act) -> Tensor:
     """A plain MLP: ``act`` between layers, none after the last."""
-    for i, (w, b) in enumerate(layers):
-        x = torch.addmm(b, x, w.t())
-        if i < len(layers) - 1:
-            x = act(x)
-    return x
+    for w, b in layers[:-1]:
+        x = act(torch.addmm(b, x, w.t()))
+    w, b = layers[-1]
+    return _last_layer_fp32(x, w, b, lambda b_, x_, w_: torch.addmm(b_, x_, w_.t()))
 
 
 def twin_mlp(x: Tensor, layers: list[tuple[Tensor, Tensor]], act) -> Tensor:
@@ -54,11 +65,11 @@ def twin_mlp(x: Tensor, layers: list[tuple[Tensor, Tensor]], act) -> Tensor:
     n = layers[0][0].shape[0]
     if x.dim() == 2:
         x = x.expand(n, *x.shape)
-    for i, (w, b) in enumerate(layers):
-        x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
-        if i < len(layers) - 1:
-            x = act(x)
-    return x
+    for w, b in layers[:-1]:
+        x = act(torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2)))
+    w, b = layers[-1]
+    return _last_layer_fp32(x, w, b,
+                            lambda b_, x_, w_: torch.baddbmm(b_.unsqueeze(1), x_, w_.transpose(1, 2)))
 
 
 class FastSACLoss(SACLoss):
