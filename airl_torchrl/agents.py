@@ -16,7 +16,7 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss, ValueEstimators
 
-from airl_torchrl.guard import check_finite, grad_norm, norm_of, optimizer_params
+from airl_torchrl.guard import check_all_finite, check_finite, grad_norm, norm_of, optimizer_params
 from airl_torchrl.modules.networks import (
     make_deterministic_actor,
     make_gaussian_exploration,
@@ -148,14 +148,14 @@ class OffPolicyAgent(nn.Module):
         for g in self.groups:
             g.optimizer.zero_grad(set_to_none=True)
         losses = self._forward_backward(batch, keys)
-        for key in keys:
-            check_finite(key, losses[key], name, step)
-        for g in due:
-            check_finite(f"gradient norm of {g.name}", grad_norm(optimizer_params(g.optimizer)), name, step)
+        # one host sync for all losses and gradient norms, one for all parameters
+        check_all_finite({**{key: losses[key] for key in keys},
+                          **{f"gradient norm of {g.name}": grad_norm(optimizer_params(g.optimizer))
+                             for g in due}}, name, step)
         for g in due:
             g.optimizer.step()
-            check_finite(f"parameter of {g.name}", norm_of(optimizer_params(g.optimizer)), name,
-                         step, state_is_good=False)
+        check_all_finite({f"parameter of {g.name}": norm_of(optimizer_params(g.optimizer))
+                          for g in due}, name, step, state_is_good=False)
         if self.num_updates % self.target_every == 0:
             self.target_updater.step()
         self.num_updates += 1

@@ -34,6 +34,18 @@ def check_finite(quantity: str, value: torch.Tensor, module: str, update: int,
         raise DivergenceError(quantity, module, update, state_is_good)
 
 
+def check_all_finite(named: dict[str, torch.Tensor], module: str, update: int,
+                     state_is_good: bool = True) -> None:
+    """:func:`check_finite` of several scalars with one host sync (one check per update, not one
+    per quantity); on failure the error names the first non-finite one."""
+    if not named:
+        return
+    finite = torch.isfinite(torch.stack([v.detach().reshape(()) for v in named.values()]))
+    if not bool(finite.all()):
+        quantity = next(k for k, ok in zip(named, finite.tolist()) if not ok)
+        raise DivergenceError(quantity, module, update, state_is_good)
+
+
 def grad_norm(params: Iterable[torch.Tensor]) -> torch.Tensor:
     """The global L2 norm of the gradients (one fused kernel per tensor list, no concatenation)."""
     grads = [p.grad for p in params if p.grad is not None]

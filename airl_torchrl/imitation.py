@@ -20,7 +20,7 @@ from airl_torchrl.agents import save_policy
 from airl_torchrl.artifacts import demos_path
 from airl_torchrl.data import Demonstrations, load_demonstrations
 from airl_torchrl.envs import make_env
-from airl_torchrl.guard import check_finite, grad_norm, norm_of, optimizer_params
+from airl_torchrl.guard import check_all_finite, check_finite, grad_norm, norm_of, optimizer_params
 from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss
@@ -101,12 +101,11 @@ class DiscriminatorUpdate:
                             "policy": self.policy_buffer.storage[idx]}, [])
         out = self.loss(batch)
         name, step = type(self.loss).__name__, self.updates
-        for key in ("loss_discriminator", "loss_gradient_penalty"):
-            check_finite(key, out[key], name, step)
         self.optimizer.zero_grad(set_to_none=True)
         (out["loss_discriminator"] + out["loss_gradient_penalty"]).backward()
         params = optimizer_params(self.optimizer)
-        check_finite("gradient norm of discriminator", grad_norm(params), name, step)
+        check_all_finite({key: out[key] for key in ("loss_discriminator", "loss_gradient_penalty")}
+                         | {"gradient norm of discriminator": grad_norm(params)}, name, step)
         self.optimizer.step()
         check_finite("parameter of discriminator", norm_of(params), name, step, state_is_good=False)
         self.updates += 1

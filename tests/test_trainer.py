@@ -172,3 +172,17 @@ def test_episode_schedule_counts_env_steps_not_absorbing_steps(tmp_path):
     assert (data["next", "absorbing_count"].reshape(-1)[done] == 1).all()  # one s_a step each
     assert "".join(calls) == "".join("d" * int(t) + "g" * int(t) for t in real)
     assert len(real) >= 3
+
+
+def test_one_check_for_many_quantities_names_the_first_non_finite():
+    from airl_torchrl.guard import DivergenceError, check_all_finite
+
+    ok = {"loss_actor": torch.tensor(1.0), "gradient norm of critic": torch.tensor(3.0)}
+    check_all_finite(ok, "SACLoss", 5)  # all finite: no error
+    bad = {**ok, "loss_qvalue": torch.tensor(float("nan")), "loss_alpha": torch.tensor(float("inf"))}
+    with pytest.raises(DivergenceError, match="non-finite loss_qvalue in SACLoss at update 5"):
+        check_all_finite(bad, "SACLoss", 5)
+    with pytest.raises(DivergenceError) as err:
+        check_all_finite({"parameter of actor": torch.tensor(float("-inf"))}, "SACLoss", 6,
+                         state_is_good=False)
+    assert not err.value.state_is_good

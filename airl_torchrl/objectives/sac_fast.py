@@ -36,10 +36,10 @@ _ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh, "elu": F.elu, "leaky_rel
 
 
 def _layers(params: TensorDictBase) -> list[tuple[Tensor, Tensor]]:
-    """(weight, bias) of each Linear layer of an MLP's parameters, in order."""
-    flat = params.flatten_keys()
-    weights = [k for k in flat.keys() if k.endswith("weight")]
-    return [(flat[k], flat[k[: -len("weight")] + "bias"]) for k in weights]
+    """(weight, bias) of each Linear layer of an MLP's parameters, in order (leaves come as
+    weight, bias per layer; the construction-time check would catch any other order)."""
+    leaves = list(params.values(True, True))  # ~3x cheaper than flatten_keys on every call
+    return list(zip(leaves[0::2], leaves[1::2]))
 
 
 def _last_layer_fp32(x: Tensor, w: Tensor, b: Tensor, op) -> Tensor:
@@ -117,9 +117,10 @@ class FastSACLoss(SACLoss):
         return super().make_value_estimator(value_type, **hyperparams)
 
     # ------------------------------------------------------------------ functional networks
-    def policy(self, obs: Tensor, eps: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    def policy(self, obs: Tensor, eps: Tensor | None = None,
+               layers: list[tuple[Tensor, Tensor]] | None = None) -> tuple[Tensor, Tensor]:
         """a ~ pi(.|s) (reparameterised with ``eps``, drawn when None) and log pi(a|s)."""
-        out = mlp(obs, _layers(self.actor_network_params), self._act)
+        out = mlp(obs, layers or _layers(self.actor_network_params), self._act)
         loc, raw_scale = out.chunk(2, -1)
         scale = (F.softplus(raw_scale + self._sp_shift) + self._sp_min).clamp_min(self.scale_lb)
         if eps is None:
@@ -133,9 +134,11 @@ class FastSACLoss(SACLoss):
         action = torch.tanh(z).clamp(-1 + eps_tanh, 1 - eps_tanh) * self._act_scale + self._act_loc
         return action, log_prob
 
-    def q_values(self, obs: Tensor, action: Tensor, params: TensorDictBase) -> Tensor:
-        """Q_i(s, a) of every stacked critic: [N, B]."""
-        return twin_mlp(torch.cat([obs, action], -1), _layers(params), self._act).squeeze(-1)
+    def q_values(self, obs: Tensor, action: Tensor, params: TensorDictBase | list) -> Tensor:
+        """Q_i(s, a) of every stacked critic: [N, B] (``params``: stacked parameters or their
+        ``_layers``)."""
+        layers = params if isinstance(params, list) else _layers(params)
+        return twin_mlp(torch.cat([obs, action], -1), layers, self._act).squeeze(-1)
 
     def _check_matches_modules(self, action_spec, action_key) -> None:
         n_obs = self.actor_network_params.flatten_keys()[
@@ -174,17 +177,18 @@ class FastSACLoss(SACLoss):
         terminated = nxt.get(self.tensor_keys.terminated).squeeze(-1)
         alpha = self._alpha
         gamma = self.value_estimator.gamma
+        actor, critics = _layers(self.actor_network_params), _layers(self.qvalue_network_params)
         with torch.no_grad():  # same draw order as SACLoss: next state first, then the state
-            next_action, next_log_prob = self.policy(nxt.get(self.obs_key))
+            next_action, next_log_prob = self.policy(nxt.get(self.obs_key), layers=actor)
             next_q = self.q_values(nxt.get(self.obs_key), next_action,
                                    self.target_qvalue_network_params)
             next_v = (next_q - alpha * next_log_prob).min(0)[0]
             y = reward + gamma * (~terminated).to(next_v.dtype) * next_v
-        q = self.q_values(obs, action, self.qvalue_network_params)
+        q = self.q_values(obs, action, critics)
         loss_qvalue = distance_loss(q, y.expand_as(q), loss_function=self.loss_function).sum(0).mean()
 
-        new_action, log_prob = self.policy(obs)
-        q_new = self.q_values(obs, new_action, self.qvalue_network_params.detach())
+        new_action, log_prob = self.policy(obs, layers=actor)
+        q_new = self.q_values(obs, new_action, [(w.detach(), b.detach()) for w, b in critics])
         loss_actor = (alpha * log_prob - q_new.min(0)[0]).mean()
         log_prob = log_prob.detach()
         if self.target_entropy is not None:
