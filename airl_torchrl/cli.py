@@ -159,7 +159,7 @@ def _plot(args) -> int:
         for title in ([panel] if panel else list(panels)):
             hlines.setdefault(title, {})[name] = float(value)
     out = plot_panels(panels, args.out, column=args.column, hlines=hlines)
-    table = final_table(methods, args.column)
+    table = final_table(methods, args.column, args.reach)
     print(table)
     out.with_suffix(".md").write_text(table + "\n")
     print(f"wrote {out} and {out.with_suffix('.md')}")
@@ -235,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--title", default="")
     pl.add_argument("--hline", nargs="*", metavar="LABEL=VALUE",
                     help="reference lines, e.g. expert=-7.39 (ENV/expert=-7.39: in ENV's panel)")
+    pl.add_argument("--reach", type=float, default=None, metavar="VALUE",
+                    help="add to the table, per seed, the first env step with COLUMN >= VALUE "
+                         "(e.g. 90%% of the expert's return)")
     pl.set_defaults(func=_plot)
     return p
 

@@ -72,17 +72,32 @@ def split_panels(methods: Mapping[str, Sequence]) -> dict[str, dict[str, Sequenc
     return panels
 
 
-def final_table(methods: Mapping[str, Sequence[str | os.PathLike]], column: str = "return") -> str:
+def steps_to_reach(path: str | os.PathLike, threshold: float, column: str = "return") -> int | None:
+    """The first evaluation step at which ``column`` >= ``threshold`` (None: never)."""
+    return next((int(row["step"]) for row in read_eval_csv(path) if row[column] >= threshold), None)
+
+
+def final_table(methods: Mapping[str, Sequence[str | os.PathLike]], column: str = "return",
+                reach: float | None = None) -> str:
     """A Markdown table: per method (``env/method`` labels keep the env), seeds, env steps,
     final ``column`` mean +- std across seeds, and the curve's spread across seeds (the std
-    across seeds at each common evaluation step, averaged over the steps)."""
-    rows = [f"| method | seeds | env steps | final {column} (mean +- std) | "
-            f"std across seeds, mean over the curve |", "| --- | --- | --- | --- | --- |"]
+    across seeds at each common evaluation step, averaged over the steps). With ``reach``: per
+    seed, the first evaluation step at which ``column`` >= ``reach`` ("never" if none)."""
+    head = (f"| method | seeds | env steps | final {column} (mean +- std) | "
+            f"std across seeds, mean over the curve |")
+    rule = "| --- | --- | --- | --- | --- |"
+    if reach is not None:
+        head, rule = head + f" env steps to {column} >= {reach:g} (per seed) |", rule + " --- |"
+    rows = [head, rule]
     for label, paths in methods.items():
         runs = [read_eval_csv(p) for p in paths]
         finals = np.array([r[-1][column] for r in runs])
         steps = sorted({int(r[-1]["step"]) for r in runs})
         _, _, curve_std = curve_stats(paths, column)
-        rows.append(f"| {label} | {len(runs)} | {', '.join(map(str, steps))} | "
-                    f"{finals.mean():.2f} +- {finals.std():.2f} | {curve_std.mean():.2f} |")
+        row = (f"| {label} | {len(runs)} | {', '.join(map(str, steps))} | "
+               f"{finals.mean():.2f} +- {finals.std():.2f} | {curve_std.mean():.2f} |")
+        if reach is not None:
+            hits = [steps_to_reach(p, reach, column) for p in paths]
+            row += " " + ", ".join("never" if h is None else str(h) for h in hits) + " |"
+        rows.append(row)
     return "\n".join(rows)

@@ -118,3 +118,17 @@ def test_a_column_added_on_resume_extends_the_eval_csv(tmp_path):
     rows = read_eval_csv(tmp_path / "eval.csv")
     assert [r["return"] for r in rows] == [1.0, 2.0]
     assert np.isnan(rows[0]["critic_bias"]) and rows[1]["critic_bias"] == 0.5
+
+
+def test_plot_table_gives_steps_to_reach_a_return_per_seed(tmp_path):
+    from airl_torchrl.cli import main
+
+    fake_run(tmp_path / "m" / "s0", [1.0, 2.0, 5.0])   # steps 100, 200, 300
+    fake_run(tmp_path / "m" / "s1", [3.5, 1.0, 2.0])
+    fake_run(tmp_path / "m" / "s2", [1.0, 1.0, 1.0])
+    out = tmp_path / "fig.png"
+    assert main(["plot", "--runs", f"mine={tmp_path}/m/s*/eval.csv", "--out", str(out),
+                 "--reach", "3"]) == 0
+    table = out.with_suffix(".md").read_text()
+    assert "env steps to return >= 3 (per seed) |" in table
+    assert table.splitlines()[-1].endswith(" 300, 100, never |"), table
