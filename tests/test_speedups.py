@@ -245,3 +245,13 @@ def test_fast_sac_loss_keeps_output_layers_fp32_under_bf16():
     err = {name: ((losses(sac_loss=name, bf16=True) - ref).abs() / ref.abs()).max()
            for name in ("torchrl", "fast")}
     assert 0 < err["fast"] < err["torchrl"] / 10, err  # autocast engaged, 10x more precise
+
+
+def test_fast_sac_loss_leaves_the_rng_stream_alone():
+    """A run with either SAC loss draws the same exploration noise for the same seed."""
+    draws = []
+    for sac_loss in ("torchrl", "fast"):
+        torch.manual_seed(0)
+        make_agent(make_env("Pendulum-v1"), AgentConfig(hidden=(16, 16), sac_loss=sac_loss))
+        draws.append(torch.rand(3))
+    assert torch.equal(*draws)

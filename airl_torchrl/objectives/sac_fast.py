@@ -102,7 +102,9 @@ class FastSACLoss(SACLoss):
         low, high = action_spec.space.low, action_spec.space.high
         self.register_buffer("_act_loc", ((high + low) / 2).float(), persistent=False)
         self.register_buffer("_act_scale", ((high - low) / 2).float(), persistent=False)
-        self._check_matches_modules(action_spec, self.tensor_keys.action)
+        with torch.random.fork_rng(devices=[]):  # the check leaves the run's RNG stream alone
+            torch.manual_seed(0)
+            self._check_matches_modules(action_spec, self.tensor_keys.action)
 
     def _action_spec_of_actor(self):
         spec = getattr(self.actor_network, "spec", None)
@@ -148,7 +150,7 @@ class FastSACLoss(SACLoss):
         td = TensorDict({self.obs_key: obs}, [5])
         with torch.no_grad(), self.actor_network_params.to_module(self.actor_network):
             dist = self.actor_network.get_dist(td)
-        eps = torch.randn(5, int(action_spec.shape[-1]))
+        eps = torch.randn(5, int(action_spec.shape[-1]), device=obs.device)
         with torch.no_grad():
             mine_a, mine_lp = self.policy(obs, eps)
             loc, scale = td.get("loc"), td.get("scale")
