@@ -9,7 +9,8 @@ Reads ``<runs>/<env>/<variant>/seed_*/eval.csv`` (written by recipes/ch4_doubly_
 ``<out>.md``. Columns of the table, across seeds: the final return (mean +- std); the std across
 seeds at each evaluation, averaged over the curve; at the final evaluation, the critic's bias
 E[Q(s_t, a_t) - G_t] and the std of Q - G over the evaluation episodes' states; and the std
-across seeds of the critic's Q(s_0, pi(s_0)).
+across seeds of the critic's Q(s_0, pi(s_0)). A second table gives, per seed, the fraction of
+random states near the start state where the final actor's tanh is saturated (no gradient).
 """
 from __future__ import annotations
 
@@ -54,6 +55,35 @@ def table(panels: dict[str, dict[str, list[Path]]]) -> str:
     return "\n".join(rows)
 
 
+def actor_saturation(checkpoint: Path, n: int = 500, scale: float = 0.2) -> float:
+    """Fraction of n random states ~ N(0, scale^2) near the start state at which the saved
+    deterministic actor's tanh is saturated (1 - tanh^2 == 0 in float32: no gradient)."""
+    import torch
+
+    from airl_torchrl.io import load_checkpoint
+
+    loss = load_checkpoint(checkpoint)["agent"]["loss"]
+    layers = [loss[k] for k in loss if k.startswith("actor_network_params")
+              and k.endswith(("weight", "bias"))]
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(n, layers[0].shape[1], generator=gen) * scale
+    for i in range(0, len(layers), 2):
+        x = x @ layers[i].T + layers[i + 1]
+        if i < len(layers) - 2:
+            x = torch.relu(x)
+    return float(((1 - torch.tanh(x) ** 2) == 0).float().mean())
+
+
+def saturation_table(panels: dict[str, dict[str, list[Path]]]) -> str:
+    rows = ["| env | variant | tanh-saturated fraction of the final actor, per seed |",
+            "| --- | --- | --- |"]
+    for env, variants in panels.items():
+        for name, paths in variants.items():
+            fracs = [actor_saturation(p.parent / "checkpoint.pt") for p in paths]
+            rows.append(f"| {env} | {name} | {' '.join(f'{f:.2f}' for f in fracs)} |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--runs", default="runs/doubly_robust", type=Path)
@@ -64,7 +94,7 @@ def main() -> None:
     plot_panels(panels, f"{args.out}_return.png", column="return", ylabel="true return")
     plot_panels(panels, f"{args.out}_critic_error.png", column="critic_bias",
                 ylabel="critic bias E[Q(s,a) - G] on evaluation episodes")
-    md = table(panels)
+    md = table(panels) + "\n\n" + saturation_table(panels)
     Path(f"{args.out}.md").write_text(md + "\n")
     print(md)
 
