@@ -16,7 +16,8 @@ fused + FastSACLoss) and ``fast_bf16`` / ``fast_compile``. Each (loop, setting) 
 warmed up (random steps,
 then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
-``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory.
+``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
+``--phases`` times each update phase (AIRL: discriminator, then SAC) in ms per call.
 """
 from __future__ import annotations
 
@@ -125,6 +126,25 @@ def peak_memory(env_id: str, buffer_transitions: int, threads: int) -> dict:
             "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 
 
+def time_phases(loop: str, env_id: str, setting: str, threads: int, calls: int = 200) -> dict:
+    """Milliseconds per call of each update phase of a loop (AIRL: the discriminator update,
+    then the SAC update on a relabeled batch), after 1,000 random steps and 100 updates."""
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = build_trainer(loop, env_id, setting, 1000, threads, tmp)
+        trainer.cfg.total_steps = 1100
+        trainer.train()
+        out = {}
+        for name, phase in trainer.phases:
+            for _ in range(20):
+                phase()
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                phase()
+            out[name] = (time.perf_counter() - t0) / calls * 1e3
+        trainer.logger.close()
+    return out
+
+
 def summary(rates):
     return {"median": statistics.median(rates), "min": min(rates), "max": max(rates)}
 
@@ -140,11 +160,21 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=torch.get_num_threads())
     p.add_argument("--memory", type=int, default=0, metavar="N",
                    help="instead: peak memory of a SAC run with an N-transition buffer")
+    p.add_argument("--phases", action="store_true",
+                   help="instead: ms per call of each update phase of each loop and setting")
     p.add_argument("--out", default=None, help="also write the results as JSON here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     if args.memory:
         result = peak_memory(args.env, args.memory, args.threads)
+    elif args.phases:
+        result = {"env": args.env, "threads": args.threads, "ms_per_call": {}}
+        for loop in (lp for lp in args.loops if lp != "sb3_sac"):
+            for setting in args.settings:
+                ms = time_phases(loop, args.env, setting, args.threads)
+                result["ms_per_call"][f"{loop}/{setting}"] = ms
+                print(f"{loop:8s} {setting:10s} " + "  ".join(f"{k} {v:.2f} ms" for k, v in ms.items()),
+                      flush=True)
     else:
         result = {"env": args.env, "threads": args.threads, "steps": args.steps,
                   "torch": torch.__version__, "loops": {}}
