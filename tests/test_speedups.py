@@ -50,11 +50,17 @@ def test_fused_adam_gives_the_plain_updates(algorithm):
     _compare(fused, plain, 1e-5, step_rtol=1e-4)  # equal up to float rounding, not bitwise
 
 
-def test_compiled_update_gives_the_eager_losses_and_parameters(monkeypatch):
+@pytest.fixture
+def eager_rng():
+    """Compiled code draws SAC's action noise from its own RNG unless told to use eager's
+    (inductor's own config patcher: a monkeypatched attribute does not survive its undo)."""
     import torch._inductor.config as inductor_config
 
-    # compiled code draws SAC's action noise from its own RNG unless told to use eager's
-    monkeypatch.setattr(inductor_config, "fallback_random", True)
+    with inductor_config.patch(fallback_random=True):
+        yield
+
+
+def test_compiled_update_gives_the_eager_losses_and_parameters(eager_rng):
     from torch._dynamo.utils import counters
 
     counters.clear()
@@ -214,11 +220,9 @@ def test_mcp_actor_keeps_torchrl_sacloss():
         AgentConfig(sac_loss="quick")
 
 
-def test_fast_sac_loss_compiles_and_gives_the_eager_numbers(monkeypatch):
-    import torch._inductor.config as inductor_config
+def test_fast_sac_loss_compiles_and_gives_the_eager_numbers(eager_rng):
     from torch._dynamo.utils import counters
 
-    monkeypatch.setattr(inductor_config, "fallback_random", True)
     counters.clear()
     eager = _run(*_agent_and_batch(fused_optimizer=False, sac_loss="fast"))
     compiled = _run(*_agent_and_batch(fused_optimizer=False, sac_loss="fast", compile=True))
