@@ -13,8 +13,7 @@ Settings of our loops (``--settings``): ``plain`` (TorchRL Collector, eager upda
 Adam, TorchRL SACLoss), each speed lever alone (``direct``, ``fused``, ``compile``, ``bf16``,
 ``sac_loss``), ``fast`` (the levers that keep the plain path's transitions and updates: direct +
 fused + FastSACLoss) and ``fast_bf16`` / ``fast_compile``. Each (loop, setting) is built once,
-warmed up (random steps,
-then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
+warmed up (random steps, then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
 ``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
 ``--phases`` times each update phase (AIRL: discriminator, then SAC) in ms per call.

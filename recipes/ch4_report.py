@@ -61,16 +61,14 @@ def actor_saturation(checkpoint: Path, n: int = 500, scale: float = 0.2) -> floa
     import torch
 
     from airl_torchrl.io import load_checkpoint
+    from airl_torchrl.objectives.sac_fast import mlp
 
     loss = load_checkpoint(checkpoint)["agent"]["loss"]
-    layers = [loss[k] for k in loss if k.startswith("actor_network_params")
+    leaves = [loss[k] for k in loss if k.startswith("actor_network_params")
               and k.endswith(("weight", "bias"))]
+    layers = list(zip(leaves[0::2], leaves[1::2]))
     gen = torch.Generator().manual_seed(0)
-    x = torch.randn(n, layers[0].shape[1], generator=gen) * scale
-    for i in range(0, len(layers), 2):
-        x = x @ layers[i].T + layers[i + 1]
-        if i < len(layers) - 2:
-            x = torch.relu(x)
+    x = mlp(torch.randn(n, layers[0][0].shape[1], generator=gen) * scale, layers, torch.relu)
     return float(((1 - torch.tanh(x) ** 2) == 0).float().mean())
 
 

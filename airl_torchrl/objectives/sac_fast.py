@@ -143,9 +143,7 @@ class FastSACLoss(SACLoss):
         return twin_mlp(torch.cat([obs, action], -1), layers, self._act).squeeze(-1)
 
     def _check_matches_modules(self, action_spec, action_key) -> None:
-        n_obs = self.actor_network_params.flatten_keys()[
-            next(k for k in self.actor_network_params.flatten_keys().keys() if k.endswith("weight"))
-        ].shape[-1]
+        n_obs = _layers(self.actor_network_params)[0][0].shape[-1]
         obs = torch.randn(5, n_obs, device=self._act_loc.device)
         td = TensorDict({self.obs_key: obs}, [5])
         with torch.no_grad(), self.actor_network_params.to_module(self.actor_network):
