@@ -23,7 +23,7 @@ from airl_torchrl.envs import make_env
 from airl_torchrl.guard import check_all_finite, check_finite, grad_norm, norm_of, optimizer_params
 from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
-from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss
+from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss, FastSACLoss
 from airl_torchrl.trainer import Trainer, make_replay_buffer
 from airl_torchrl.transforms import AbsorbingState, LearnedReward, wrap_absorbing_demonstrations
 
@@ -135,14 +135,16 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     if dcfg.method == "airl":
         disc = AIRLDiscriminator(obs_dim, act_dim, p.agent_cfg.gamma, dcfg.reward_input,
                                  dcfg.hidden, dcfg.activation, absorbing=absorbing)
+        # FastSACLoss scores actions in closed form (same density as the actor's TanhNormal)
+        fast_log_prob = agent.loss.log_prob if isinstance(agent.loss, FastSACLoss) else None
         loss = AIRLLoss(disc, agent.policy_eval, generator_reward=dcfg.generator_reward,
                         gp_weight=dcfg.gp_weight, action_low=act_spec.space.low,
-                        action_high=act_spec.space.high)
+                        action_high=act_spec.space.high, policy_log_prob=fast_log_prob)
     else:
         disc = DACDiscriminator(obs_dim, act_dim, dcfg.hidden, dcfg.activation, absorbing=absorbing)
         loss = DACLoss(disc, gp_weight=dcfg.gp_weight)
     loss.to(device)
-    disc_opt = torch.optim.Adam(disc.parameters(), lr=dcfg.lr)
+    disc_opt = torch.optim.Adam(disc.parameters(), lr=dcfg.lr, fused=p.agent_cfg.fused_optimizer or None)
     # the generator's buffer relabels every sampled batch with the current discriminator
     tcfg = p.trainer_cfg
     replay_buffer = make_replay_buffer(tcfg.buffer_size, tcfg.batch_size, device)

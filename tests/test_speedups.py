@@ -259,3 +259,45 @@ def test_fast_sac_loss_leaves_the_rng_stream_alone():
         make_agent(make_env("Pendulum-v1"), AgentConfig(hidden=(16, 16), sac_loss=sac_loss))
         draws.append(torch.rand(3))
     assert torch.equal(*draws)
+
+
+def test_fast_log_prob_is_the_actors_tanh_normal_density():
+    """FastSACLoss.log_prob (closed form, for AIRL's log pi) equals the TorchRL actor's
+    TanhNormal.log_prob on actions spread over Pendulum's [-2, 2], near the bounds included,
+    also after an update (the loss' actor parameters are the module's)."""
+    from airl_torchrl.objectives import AIRLLoss
+
+    agent, batches = _agent_and_batch(sac_loss="fast")
+    airl = AIRLLoss(torch.nn.Identity(), agent.policy_eval, action_low=-2.0, action_high=2.0)
+    obs = batches[0]["observation"][:9]
+    act = torch.tensor([-2.0, -1.9999, -1.5, -0.3, 0.0, 0.7, 1.2, 1.9999, 2.0]).unsqueeze(-1)
+    for _ in range(2):
+        ref = airl.log_pi(obs, act)  # the TanhNormal path (no policy_log_prob)
+        clamped = act.clamp(airl.action_min, airl.action_max)
+        mine = agent.loss.log_prob(obs, clamped).unsqueeze(-1)
+        assert torch.isfinite(ref).all() and ref.std() > 0.5  # the bounds matter
+        assert torch.allclose(mine, ref, atol=2e-4, rtol=1e-4), (mine - ref).abs().max()
+        agent.update(batches[1].clone())
+    with pytest.raises(RuntimeError):  # wrong observation width: no silent broadcasting
+        agent.loss.log_prob(torch.zeros(2, 5), torch.zeros(2, 1))
+
+
+def test_airl_loss_with_the_closed_form_log_pi_gives_the_same_losses():
+    from tensordict import TensorDict
+
+    from airl_torchrl.modules import AIRLDiscriminator
+    from airl_torchrl.objectives import AIRLLoss
+
+    agent, batches = _agent_and_batch(sac_loss="fast")
+    torch.manual_seed(0)
+    disc = AIRLDiscriminator(3, 1, gamma=0.99)
+    plain = AIRLLoss(disc, agent.policy_eval, action_low=-2.0, action_high=2.0)
+    fast = AIRLLoss(disc, agent.policy_eval, action_low=-2.0, action_high=2.0,
+                    policy_log_prob=agent.loss.log_prob)
+    batch = TensorDict({"expert": batches[0][:32], "policy": batches[1][:32]}, [])
+    outs = []
+    for loss in (plain, fast):
+        torch.manual_seed(4)  # the gradient penalty's interpolation
+        outs.append(loss(batch.clone()))
+    for k in ("loss_discriminator", "loss_gradient_penalty", "d_expert", "d_policy"):
+        assert torch.allclose(outs[0][k], outs[1][k], atol=1e-4, rtol=1e-4), k

@@ -77,7 +77,8 @@ class AIRLDiscriminator(nn.Module):
     def score(self, obs, act, next_obs, terminated) -> torch.Tensor:
         """f(s, a, s') = g + gamma (1 - terminated) h(s') - h(s)   (eq. 3.2-3.3)."""
         not_terminal = 1.0 - terminated.to(obs.dtype)
-        return self.g(obs, act) + self.gamma * not_terminal * self.h(next_obs) - self.h(obs)
+        h_s, h_next = self.h(torch.cat([obs, next_obs])).chunk(2)  # one pass of V_omega for both
+        return self.g(obs, act) + self.gamma * not_terminal * h_next - h_s
 
     def f(self, obs, act, next_obs, terminated) -> torch.Tensor:
         return self.score(*self.inputs(obs, act, next_obs), terminated)

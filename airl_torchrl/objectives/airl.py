@@ -4,8 +4,9 @@
     L = -E_E[log D] - E_pi[log(1 - D)] + L_gp    (expert 1, policy 0; eq. 3.4 corrected)
 
 log pi is the current generator's tanh-squashed Gaussian log-density, tanh correction included
-(TorchRL's ``TanhNormal.log_prob``); actions are clamped slightly inside the bounds first, since
-expert actions on the bound have log pi = +inf under a tanh policy.
+(TorchRL's ``TanhNormal.log_prob``, or ``policy_log_prob``: e.g. ``FastSACLoss.log_prob``, the
+same density in closed form at a quarter of the cost); actions are clamped slightly inside the
+bounds first, since expert actions on the bound have log pi = +inf under a tanh policy.
 
 Generator reward (section 3.2.3), chosen by ``generator_reward``:
     "airl":       log D - log(1 - D) = f - log pi                          (eq. 3.5-3.7)
@@ -15,6 +16,8 @@ Implementations 1-4 of the thesis are (reward_input, generator_reward) =
 4: ("state", "reward_net") (the default, which worked best in the thesis).
 """
 from __future__ import annotations
+
+from typing import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -32,7 +35,8 @@ class AIRLLoss(AdversarialLoss):
     def __init__(self, discriminator: AIRLDiscriminator, actor: ProbabilisticActor, *,
                  generator_reward: str = "reward_net", gp_weight: float = 10.0,
                  action_low: torch.Tensor | float = -1.0, action_high: torch.Tensor | float = 1.0,
-                 action_clamp_eps: float = 1e-4):
+                 action_clamp_eps: float = 1e-4,
+                 policy_log_prob: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None):
         super().__init__(discriminator, gp_weight=gp_weight)
         if generator_reward not in GENERATOR_REWARDS:
             raise ValueError(f"generator_reward must be one of {GENERATOR_REWARDS}, "
@@ -40,6 +44,7 @@ class AIRLLoss(AdversarialLoss):
         self.generator_reward = generator_reward
         # the generator is trained elsewhere (SACLoss); it is only read here
         self.__dict__["actor"] = actor
+        self.__dict__["policy_log_prob"] = policy_log_prob  # (obs, act) -> log pi, shape batch
         low, high = torch.as_tensor(action_low, dtype=torch.float32), torch.as_tensor(action_high, dtype=torch.float32)
         margin = action_clamp_eps * (high - low)
         self.register_buffer("action_min", low + margin)
@@ -49,6 +54,8 @@ class AIRLLoss(AdversarialLoss):
     def log_pi(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """log pi(a|s) of the current generator, shape ``batch + (1,)``."""
         act = torch.clamp(act, self.action_min, self.action_max)
+        if self.policy_log_prob is not None:
+            return self.policy_log_prob(obs, act).unsqueeze(-1)
         obs_key = self.actor.in_keys[0]
         dist = self.actor.get_dist(TensorDict({obs_key: obs}, obs.shape[:-1]))
         return dist.log_prob(act).unsqueeze(-1)

@@ -119,12 +119,17 @@ class FastSACLoss(SACLoss):
         return super().make_value_estimator(value_type, **hyperparams)
 
     # ------------------------------------------------------------------ functional networks
+    def gaussian(self, obs: Tensor, layers: list[tuple[Tensor, Tensor]] | None = None
+                 ) -> tuple[Tensor, Tensor]:
+        """The pre-tanh Gaussian's (mu, sigma) at s."""
+        out = mlp(obs, layers or _layers(self.actor_network_params), self._act)
+        loc, raw_scale = out.chunk(2, -1)
+        return loc, (F.softplus(raw_scale + self._sp_shift) + self._sp_min).clamp_min(self.scale_lb)
+
     def policy(self, obs: Tensor, eps: Tensor | None = None,
                layers: list[tuple[Tensor, Tensor]] | None = None) -> tuple[Tensor, Tensor]:
         """a ~ pi(.|s) (reparameterised with ``eps``, drawn when None) and log pi(a|s)."""
-        out = mlp(obs, layers or _layers(self.actor_network_params), self._act)
-        loc, raw_scale = out.chunk(2, -1)
-        scale = (F.softplus(raw_scale + self._sp_shift) + self._sp_min).clamp_min(self.scale_lb)
+        loc, scale = self.gaussian(obs, layers)
         if eps is None:
             eps = torch.empty_like(loc).normal_()
         z = loc + scale * eps
@@ -135,6 +140,18 @@ class FastSACLoss(SACLoss):
         eps_tanh = torch.finfo(z.dtype).resolution  # SafeTanh: keep the action off the bounds
         action = torch.tanh(z).clamp(-1 + eps_tanh, 1 - eps_tanh) * self._act_scale + self._act_loc
         return action, log_prob
+
+    @torch.no_grad()
+    def log_prob(self, obs: Tensor, action: Tensor) -> Tensor:
+        """log pi(a|s) of given actions (AIRL's discriminator scores expert and policy actions):
+        u = (a - loc_a) / scale_a, z = atanh(u),
+        log pi = sum_j [log N(z_j; mu_j, sigma_j) - log(1 - u_j^2) - log scale_a_j].
+        Actions must lie strictly inside the bounds (AIRLLoss clamps them first)."""
+        loc, scale = self.gaussian(obs)
+        u = (action - self._act_loc) / self._act_scale
+        z = torch.atanh(u)
+        return (-0.5 * ((z - loc) / scale).pow(2) - scale.log() - _LOG_SQRT_2PI
+                - torch.log1p(-u.pow(2)) - self._act_scale.log()).sum(-1)
 
     def q_values(self, obs: Tensor, action: Tensor, params: TensorDictBase | list) -> Tensor:
         """Q_i(s, a) of every stacked critic: [N, B] (``params``: stacked parameters or their
