@@ -327,8 +327,13 @@ def load_policy(path, env: EnvBase, device: torch.device | str = "cpu") -> nn.Mo
         raise ValueError(f"{path} is not a policy artifact (kind={state.get('kind')!r})")
     saved, actual = {k: tuple(v) for k, v in state["shapes"].items()}, env_shapes(env)
     if saved != actual:
+        hint = ""
+        if (saved.get("observation", ())[:-1] == actual.get("observation", ())[:-1]
+                and saved["observation"][-1:] == (actual["observation"][-1] + 1,)):
+            hint = (" (one observation entry more: trained with the absorbing-state indicator; "
+                    "wrap the env with AbsorbingState, `evaluate --absorbing`)")
         raise ValueError(f"policy {path} was trained on {state['env_id']} with shapes {saved}; "
-                         f"this env has {actual}")
+                         f"this env has {actual}{hint}")
     actor = make_actor(env, agent_config_from_dict(state["agent_config"]), device)
     actor.load_state_dict(state["actor"])
     actor.metadata = {k: v for k, v in state.items() if k != "actor"}

@@ -5,7 +5,7 @@
     airl-torchrl imitate [--config-name dac] [overrides...]   off-policy AIRL (default) or DAC
     airl-torchrl transfer [overrides...]           imitation -> transfer with the learned reward
     airl-torchrl demos --env ID --expert PATH ...  collect demonstrations from saved experts
-    airl-torchrl evaluate --env ID --policy PATH   evaluate a saved policy
+    airl-torchrl evaluate --env ID --policy PATH [--absorbing]   evaluate a saved policy
     airl-torchrl export-policy --checkpoint C --out P   a policy artifact from a checkpoint
     airl-torchrl artifacts                         list the shipped experts and datasets
     airl-torchrl plot --runs LABEL=GLOB ... --out F.png   curves (mean +- std over seeds) + table
@@ -105,7 +105,12 @@ def _evaluate(args) -> int:
     from airl_torchrl.agents import load_policy
     from airl_torchrl.evaluation import evaluate
 
-    env = make_env(args.env, seed=args.seed)
+    from airl_torchrl.io import load_checkpoint
+    from airl_torchrl.transforms import AbsorbingState
+
+    # imitation policies (AIRL, DAC) see the absorbing-state indicator: the artifact says so
+    absorbing = args.absorbing or bool(load_checkpoint(args.policy).get("absorbing", False))
+    env = make_env(args.env, seed=args.seed, transforms=[AbsorbingState()] if absorbing else ())
     policy = load_policy(args.policy, env)
     print(json.dumps(evaluate(env, policy, args.episodes), indent=2))
     return 0
@@ -216,6 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--policy", required=True)
     v.add_argument("--episodes", type=int, default=10)
     v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--absorbing", action="store_true",
+                   help="add the absorbing-state indicator (automatic for artifacts that record it)")
     v.set_defaults(func=_evaluate)
 
     x = sub.add_parser("export-policy", help="write a policy artifact from a trainer checkpoint")

@@ -41,6 +41,10 @@ class DiscriminatorConfig:
     lr: float = 1e-3
     gp_weight: float = 10.0
     batch_size: int = 256
+    # D's policy batch from the last policy_window transitions (None: the whole buffer, as in
+    # the thesis). AIRL's logit f - log pi scores buffer actions under the *current* pi; actions
+    # of long-gone policies get log pi -> -inf once pi narrows, and D can no longer classify.
+    policy_window: int | None = None
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -51,6 +55,9 @@ class DiscriminatorConfig:
             self.reward_input, self.generator_reward = IMPLEMENTATIONS[self.implementation]
         if not self.lr > 0 or self.batch_size <= 0:
             raise ValueError("discriminator lr and batch_size must be positive")
+        if self.policy_window is not None and self.policy_window < self.batch_size:
+            raise ValueError(f"discriminator.policy_window ({self.policy_window}) must be null "
+                             f"or at least the batch size ({self.batch_size})")
         self.hidden = tuple(int(h) for h in self.hidden)
 
 
@@ -87,16 +94,26 @@ def load_expert_data(cfg: Mapping, env_id: str, base_env, absorbing: bool) -> De
 class DiscriminatorUpdate:
     """One discriminator step on a fresh expert batch and a fresh policy batch."""
 
-    def __init__(self, loss, optimizer, expert_buffer, policy_buffer, batch_size: int):
+    def __init__(self, loss, optimizer, expert_buffer, policy_buffer, batch_size: int,
+                 policy_window: int | None = None):
         self.loss, self.optimizer = loss, optimizer
         self.expert_buffer, self.policy_buffer = expert_buffer, policy_buffer
-        self.batch_size = batch_size
+        self.batch_size, self.policy_window = batch_size, policy_window
         self.updates = 0
+
+    def policy_indices(self) -> torch.Tensor:
+        """Storage indices of D's policy batch: uniform over the buffer, or over its last
+        ``policy_window`` transitions (the buffer is a ring: the newest sits before the cursor)."""
+        n = len(self.policy_buffer)
+        if self.policy_window is None or self.policy_window >= n:
+            return torch.randint(n, (self.batch_size,))
+        age = torch.randint(self.policy_window, (self.batch_size,))  # 0: the newest
+        return (self.policy_buffer._writer._cursor - 1 - age) % n
 
     def __call__(self):
         # the policy batch is read from the storage directly: the generator's buffer would
         # relabel it with LearnedReward, which D does not use
-        idx = torch.randint(len(self.policy_buffer), (self.batch_size,))
+        idx = self.policy_indices()
         batch = TensorDict({"expert": self.expert_buffer.sample(self.batch_size),
                             "policy": self.policy_buffer.storage[idx]}, [])
         out = self.loss(batch)
@@ -150,7 +167,8 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     replay_buffer = make_replay_buffer(tcfg.buffer_size, tcfg.batch_size, device)
     replay_buffer.append_transform(LearnedReward(loss.reward))
     expert_buffer = expert.replay_buffer(dcfg.batch_size, device=device)
-    disc_update = DiscriminatorUpdate(loss, disc_opt, expert_buffer, replay_buffer, dcfg.batch_size)
+    disc_update = DiscriminatorUpdate(loss, disc_opt, expert_buffer, replay_buffer, dcfg.batch_size,
+                                      dcfg.policy_window)
     phases = [("discriminator", disc_update),
               ("agent", lambda: agent.update(replay_buffer.sample()))]
     reward_meta = {"env_id": p.env_id, "method": dcfg.method, "absorbing": absorbing,
@@ -235,7 +253,8 @@ def train_imitation(cfg: Mapping) -> dict:
         final = trainer.fit(resume=bool(cfg.get("resume", False)))
         save_policy(run_dir / f"seed_{seed}" / "policy.pt", trainer.agent, cfg["env"]["id"],
                     trainer.env, seed=seed, eval_return=final["return"],
-                    env_steps=trainer.env_steps, command=command_line())
+                    env_steps=trainer.env_steps, command=command_line(),
+                    absorbing=bool(cfg.get("absorbing", True)))
         if cfg["discriminator"].get("method", "airl") == "airl":
             save_reward_artifact(run_dir / f"seed_{seed}" / "reward.pt", trainer)
         results.append({"seed": seed, **{k: final[k] for k in final if k.startswith("return")},

@@ -1,5 +1,7 @@
 """Off-policy AIRL / DAC composed: discriminator learning on real data, a tiny end-to-end run,
 the reward artifact, and the errors for mismatched inputs."""
+import json
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -126,3 +128,46 @@ def test_bad_imitation_config(tmp_path):
         build_imitation_run(tiny_cfg(tmp_path, discriminator__method="gail"), 0, tmp_path / "b")
     with pytest.raises(ValueError, match="implementation"):
         build_imitation_run(tiny_cfg(tmp_path, discriminator__implementation=7), 0, tmp_path / "c")
+    with pytest.raises(ValueError, match="policy_window"):
+        build_imitation_run(tiny_cfg(tmp_path, discriminator__policy_window=10), 0, tmp_path / "d")
+
+
+def test_policy_window_draws_only_the_newest_transitions_of_the_ring_buffer():
+    from airl_torchrl.imitation import DiscriminatorUpdate
+    from airl_torchrl.trainer import make_replay_buffer
+
+    rb = make_replay_buffer(10, 4)
+    for i in range(13):  # a ring of 10: storage holds 10, 11, 12, 3, 4, ..., 9
+        rb.extend(TensorDict({"x": torch.tensor([[float(i)]])}, [1]))
+    whole = DiscriminatorUpdate(None, None, None, rb, batch_size=400)
+    recent = DiscriminatorUpdate(None, None, None, rb, batch_size=400, policy_window=4)
+    torch.manual_seed(0)
+    drawn = rb.storage[recent.policy_indices()]["x"].flatten()
+    assert set(drawn.tolist()) == {9.0, 10.0, 11.0, 12.0}  # the 4 newest, across the wrap
+    assert set(rb.storage[whole.policy_indices()]["x"].flatten().tolist()) == set(map(float, range(3, 13)))
+    big = DiscriminatorUpdate(None, None, None, rb, batch_size=400, policy_window=50)
+    assert len(set(rb.storage[big.policy_indices()]["x"].flatten().tolist())) == 10  # window > buffer
+
+
+def test_airl_run_with_a_policy_window_trains(tmp_path):
+    trainer = build_imitation_run(tiny_cfg(tmp_path, discriminator__policy_window=100), 0, tmp_path)
+    assert trainer.phases[0][1].policy_window == 100
+    trainer.train()
+    assert trainer.phases[0][1].updates > 0
+
+
+def test_cli_evaluates_an_imitation_policy_with_the_absorbing_indicator(tmp_path, capsys):
+    from airl_torchrl.agents import save_policy
+    from airl_torchrl.cli import console as main  # errors: one line, status 2
+
+    trainer = build_imitation_run(tiny_cfg(tmp_path, trainer__total_steps=200), 0, tmp_path / "run")
+    trainer.train()
+    flagged, bare = tmp_path / "flagged.pt", tmp_path / "bare.pt"
+    save_policy(flagged, trainer.agent, "PointMazeLeft-v0", trainer.env, absorbing=True)
+    save_policy(bare, trainer.agent, "PointMazeLeft-v0", trainer.env)  # an artifact of before
+    evaluate = ["evaluate", "--env", "PointMazeRight-v0", "--episodes", "1", "--policy"]
+    assert main([*evaluate, str(flagged)]) == 0  # on the *other* maze: the transfer baseline
+    assert json.loads(capsys.readouterr().out)["length"] == 100
+    assert main([*evaluate, str(bare)]) == 2
+    assert "absorbing-state indicator" in capsys.readouterr().err
+    assert main([*evaluate, str(bare), "--absorbing"]) == 0
