@@ -45,6 +45,8 @@ class DiscriminatorConfig:
     # the thesis). AIRL's logit f - log pi scores buffer actions under the *current* pi; actions
     # of long-gone policies get log pi -> -inf once pi narrows, and D can no longer classify.
     policy_window: int | None = None
+    # AIRL: g, h and the gradient penalty on states normalised by the expert's state mean/std
+    normalize_obs: bool = False
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -59,6 +61,8 @@ class DiscriminatorConfig:
             raise ValueError(f"discriminator.policy_window ({self.policy_window}) must be null "
                              f"or at least the batch size ({self.batch_size})")
         self.hidden = tuple(int(h) for h in self.hidden)
+        if self.normalize_obs and self.method != "airl":
+            raise ValueError("discriminator.normalize_obs is implemented for AIRL only")
 
 
 def discriminator_config(d: Mapping) -> DiscriminatorConfig:
@@ -89,6 +93,18 @@ def load_expert_data(cfg: Mapping, env_id: str, base_env, absorbing: bool) -> De
         data = wrap_absorbing_demonstrations(data, subsample=int(meta.get("subsample", 1)))
         meta["absorbing"] = True
     return Demonstrations(data, meta)
+
+
+def expert_state_stats(expert: Demonstrations, absorbing: bool, min_scale: float = 1e-2):
+    """Mean and std of the expert's observations (absorbing states excluded; the absorbing
+    indicator itself keeps loc 0, scale 1). ``min_scale`` keeps a constant entry finite."""
+    obs = expert.data["observation"].float()
+    if absorbing:
+        obs = obs[obs[:, -1] <= 0.5]
+    loc, scale = obs.mean(0), obs.std(0).clamp_min(min_scale)
+    if absorbing:
+        loc[-1], scale[-1] = 0.0, 1.0
+    return loc, scale
 
 
 class DiscriminatorUpdate:
@@ -151,7 +167,10 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     act_dim = act_spec.shape[-1]
     if dcfg.method == "airl":
         disc = AIRLDiscriminator(obs_dim, act_dim, p.agent_cfg.gamma, dcfg.reward_input,
-                                 dcfg.hidden, dcfg.activation, absorbing=absorbing)
+                                 dcfg.hidden, dcfg.activation, absorbing=absorbing,
+                                 normalize_obs=dcfg.normalize_obs)
+        if dcfg.normalize_obs:
+            disc.set_obs_normalization(*expert_state_stats(expert, absorbing))
         # FastSACLoss scores actions in closed form (same density as the actor's TanhNormal)
         fast_log_prob = agent.loss.log_prob if isinstance(agent.loss, FastSACLoss) else None
         loss = AIRLLoss(disc, agent.policy_eval, generator_reward=dcfg.generator_reward,
@@ -215,7 +234,7 @@ def load_reward_artifact(path, env=None) -> LearnedRewardNet:
     dcfg = discriminator_config(state["discriminator_config"])
     disc = AIRLDiscriminator(state["obs_dim"], state["act_dim"], state["gamma"],
                              state["reward_input"], dcfg.hidden, dcfg.activation,
-                             absorbing=state["absorbing"])
+                             absorbing=state["absorbing"], normalize_obs=dcfg.normalize_obs)
     disc.load_state_dict(state["discriminator"])
     net = LearnedRewardNet(disc)
     net.metadata = {k: v for k, v in state.items() if k != "discriminator"}

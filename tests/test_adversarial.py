@@ -219,3 +219,34 @@ def test_bad_inputs(actor):
     with pytest.raises(ValueError, match="same size"):
         loss(TensorDict({"expert": transitions(S, A, S2, [False, False]),
                          "policy": transitions(S[:1], A[:1], S2[:1], [False])}, []))
+
+
+def test_normalised_discriminator_f_and_gradient_penalty_by_hand(actor):
+    """normalize_obs: g and h read (s - loc) / scale, and the penalty's gradient is taken in
+    those coordinates: with linear g and h, d f / d s_norm = (w_g - w_h) / scale * scale."""
+    loc, scale = torch.tensor([0.1, -0.2, 0.0]), torch.tensor([0.5, 2.0, 0.25])
+    d = linear_airl("state_action")
+    n = AIRLDiscriminator(3, 2, GAMMA, reward_input="state_action", hidden=(), normalize_obs=True)
+    n.load_state_dict({**d.state_dict(), "obs_loc": loc, "obs_scale": scale})
+    n.set_obs_normalization(loc, scale)
+    td = transitions(S, A, S2, [False, True])
+    norm = lambda x: ((torch.tensor(x) - loc) / scale).tolist()  # noqa: E731
+    f = n.f(td["observation"], td["action"], td["next", "observation"], td["next", "terminated"])
+    for i in range(2):
+        s, s2 = norm(S[i]), norm(S2[i])
+        expected = g_hand(s, A[i]) + (0.0 if i == 1 else GAMMA * h_hand(s2)) - h_hand(s)
+        assert f[i].item() == pytest.approx(expected, abs=1e-5)
+    # the penalty: in normalised coordinates the linear f has the hand gradient of linear_airl
+    grad = torch.cat([torch.tensor([1.0, 2.0, -1.0]) - torch.tensor([0.5, -1.0, 0.0]),
+                      torch.tensor([0.5, -0.5]), GAMMA * torch.tensor([0.5, -1.0, 0.0])]).norm()
+    e, p = transitions(S, A, S2, [False, False]), transitions(S2, A, S, [False, False])
+    gp = AIRLLoss(n, actor, gp_weight=10.0)(TensorDict({"expert": e, "policy": p}, []))
+    assert gp["loss_gradient_penalty"].item() == pytest.approx(10 * (grad.item() - 1) ** 2, rel=1e-4)
+    # raw coordinates would have given another value: the scales matter
+    raw = (torch.cat([(torch.tensor([1.0, 2.0, -1.0]) - torch.tensor([0.5, -1.0, 0.0])) / scale,
+                      torch.tensor([0.5, -0.5]), GAMMA * torch.tensor([0.5, -1.0, 0.0]) / scale]).norm())
+    assert abs(raw - grad) > 0.5
+    with pytest.raises(ValueError, match="positive scale"):
+        n.set_obs_normalization(loc, torch.zeros(3))
+    with pytest.raises(ValueError, match="normalize_obs=False"):
+        d.set_obs_normalization(loc, scale)

@@ -171,3 +171,39 @@ def test_cli_evaluates_an_imitation_policy_with_the_absorbing_indicator(tmp_path
     assert main([*evaluate, str(bare)]) == 2
     assert "absorbing-state indicator" in capsys.readouterr().err
     assert main([*evaluate, str(bare), "--absorbing"]) == 0
+
+
+def test_normalised_airl_run_uses_the_expert_state_stats_and_its_artifact_keeps_them(tmp_path):
+    from airl_torchrl.imitation import expert_state_stats, load_expert_data
+
+    trainer = build_imitation_run(tiny_cfg(tmp_path, discriminator__normalize_obs=True), 0,
+                                  tmp_path / "seed_0")
+    disc = trainer.reward_loss.discriminator
+    expert = load_expert_data({"demos": {"n_trajectories": 3}}, "PointMazeLeft-v0",
+                              make_env("PointMazeLeft-v0"), absorbing=True)
+    real = expert.data["observation"]  # the maze only truncates: no absorbing rows here
+    assert torch.allclose(disc.obs_loc[:2], real[:, :2].mean(0))
+    assert torch.allclose(disc.obs_scale[:2], real[:, :2].std(0))
+    assert disc.obs_loc[-1] == 0 and disc.obs_scale[-1] == 1  # the indicator passes unchanged
+    assert torch.equal(expert_state_stats(expert, True)[1], disc.obs_scale)
+    trainer.train()
+    save_reward_artifact(tmp_path / "reward.pt", trainer)
+    target = make_env("PointMazeRight-v0", transforms=[AbsorbingState()])
+    r = load_reward_artifact(tmp_path / "reward.pt", target)
+    td = target.rollout(5)
+    assert torch.allclose(r(td), disc.g(td["observation"]))
+    assert torch.equal(r.disc.obs_scale, disc.obs_scale)
+    with pytest.raises(ValueError, match="AIRL only"):
+        build_imitation_run(tiny_cfg(tmp_path, discriminator__normalize_obs=True,
+                                     discriminator__method="dac"), 0, tmp_path / "dac")
+
+
+def test_expert_state_stats_leave_out_absorbing_states():
+    from airl_torchrl.data import Demonstrations
+    from airl_torchrl.imitation import expert_state_stats
+
+    obs = torch.tensor([[1.0, 10.0, 0.0], [3.0, 10.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    loc, scale = expert_state_stats(Demonstrations(TensorDict({"observation": obs}, [4]), {}), True)
+    assert loc.tolist() == [2.0, 10.0, 0.0]  # the two real states only; indicator loc 0
+    assert scale[0].item() == pytest.approx(2 ** 0.5) and scale[1].item() == pytest.approx(1e-2)  # floor
+    assert scale[2].item() == 1.0

@@ -39,6 +39,7 @@ discriminator:
   gp_weight: 10.0
   batch_size: 256
   policy_window: null     # D's policy samples from the last N transitions (null: all, the thesis); docs/results_ch3.md
+  normalize_obs: false    # AIRL: g, h and the gradient penalty on expert-normalised states; docs/results_ch3.md
 demos:
   path: null              # default: the shipped demonstrations of env.id
   n_trajectories: null    # default: all

@@ -47,9 +47,15 @@ class DACDiscriminator(nn.Module):
 
 
 class AIRLDiscriminator(nn.Module):
+    """``normalize_obs=True``: g and h read (s - loc) / scale, with loc and scale buffers (set by
+    :meth:`set_obs_normalization`, e.g. from the expert's states; saved with the weights), and
+    :meth:`input_scales` lets the gradient penalty act on normalised inputs. Why: the penalty
+    holds ||grad f|| near 1 in input units, so in a state space of size 0.6 (the mazes) f cannot
+    vary by more than ~0.6 and r_psi is nearly flat around the goal."""
+
     def __init__(self, obs_dim: int, act_dim: int, gamma: float, reward_input: str = "state",
                  hidden: Sequence[int] = (100, 100), activation: str = "tanh",
-                 absorbing: bool = False):
+                 absorbing: bool = False, normalize_obs: bool = False):
         super().__init__()
         if reward_input not in REWARD_INPUTS:
             raise ValueError(f"reward_input must be one of {REWARD_INPUTS}, got {reward_input!r}")
@@ -60,6 +66,27 @@ class AIRLDiscriminator(nn.Module):
         g_in = obs_dim + (act_dim if reward_input == "state_action" else 0)
         self.g_net = make_mlp(g_in, 1, hidden, activation)  # r_psi
         self.h_net = make_mlp(obs_dim, 1, hidden, activation)  # V_omega
+        self.normalize_obs = normalize_obs
+        if normalize_obs:  # buffers only then: checkpoints of unnormalised runs stay loadable
+            self.register_buffer("obs_loc", torch.zeros(obs_dim))
+            self.register_buffer("obs_scale", torch.ones(obs_dim))
+
+    def set_obs_normalization(self, loc: torch.Tensor, scale: torch.Tensor) -> None:
+        if not self.normalize_obs:
+            raise ValueError("this discriminator was built with normalize_obs=False")
+        if loc.shape != self.obs_loc.shape or scale.shape != self.obs_scale.shape or not (scale > 0).all():
+            raise ValueError(f"normalisation needs loc and positive scale of shape "
+                             f"{tuple(self.obs_loc.shape)}, got {tuple(loc.shape)}, {tuple(scale.shape)}")
+        self.obs_loc.copy_(loc)
+        self.obs_scale.copy_(scale)
+
+    def _norm(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.obs_loc) / self.obs_scale if self.normalize_obs else obs
+
+    def input_scales(self) -> tuple[torch.Tensor | float, ...]:
+        """Per-entry scale of each of :meth:`inputs`: d f / d(normalised x) = scale * d f / dx."""
+        s = self.obs_scale if self.normalize_obs else 1.0
+        return (s, 1.0, s)
 
     def inputs(self, obs, act, next_obs) -> tuple[torch.Tensor, ...]:
         return (obs, mask_absorbing_action(obs, act) if self.absorbing else act, next_obs)
@@ -67,12 +94,12 @@ class AIRLDiscriminator(nn.Module):
     def g(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
         """r_psi(s) or r_psi(s, a)."""
         if self.reward_input == "state_action":
-            return self.g_net(torch.cat([obs, act], -1))
-        return self.g_net(obs)
+            return self.g_net(torch.cat([self._norm(obs), act], -1))
+        return self.g_net(self._norm(obs))
 
     def h(self, obs: torch.Tensor) -> torch.Tensor:
         """V_omega(s)."""
-        return self.h_net(obs)
+        return self.h_net(self._norm(obs))
 
     def score(self, obs, act, next_obs, terminated) -> torch.Tensor:
         """f(s, a, s') = g + gamma (1 - terminated) h(s') - h(s)   (eq. 3.2-3.3)."""

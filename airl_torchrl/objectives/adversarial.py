@@ -12,7 +12,9 @@ size, each a batch of TED transitions (``observation``, ``action``, ``("next", "
 Gradient penalty (Gulrajani et al. 2017, as in DAC): with x = the discriminator's inputs and
 x_hat = alpha x_E + (1 - alpha) x_pi, alpha ~ U(0, 1) per sample,
     L_gp = lambda * E[(||grad_x_hat score(x_hat)||_2 - 1)^2],
-where score is the trainable part of the logit (DAC: the MLP; AIRL: f).
+where score is the trainable part of the logit (DAC: the MLP; AIRL: f), and the gradient is
+taken in the discriminator's normalised input coordinates when it normalises
+(``input_scales``).
 """
 from __future__ import annotations
 
@@ -87,8 +89,11 @@ class AdversarialLoss(LossModule):
             score = self.discriminator.score(*mix, terminated)
             grads = torch.autograd.grad(score.sum(), mix, create_graph=create_graph,
                                         allow_unused=True)
+        # in the discriminator's normalised coordinates, where it has them (chain rule)
+        scales = getattr(self.discriminator, "input_scales", lambda: (1.0,) * len(grads))()
         # inputs the score does not use (the action of a state-only r_psi) have zero gradient
-        norm = torch.sqrt(sum(g.pow(2).sum(-1) for g in grads if g is not None) + 1e-12)
+        norm = torch.sqrt(sum((g * s).pow(2).sum(-1) for g, s in zip(grads, scales)
+                              if g is not None) + 1e-12)
         return self.gp_weight * (norm - 1).pow(2).mean()
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
