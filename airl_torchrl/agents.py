@@ -187,11 +187,16 @@ class OffPolicyAgent(nn.Module):
         for g in self.groups:
             g.optimizer.load_state_dict(state["optimizers"][g.name])
             if self.config is not None:  # the saved groups carry the old run's setting
-                for group in g.optimizer.param_groups:
-                    group["fused"] = self.config.fused_optimizer or None
+                set_fused(g.optimizer, self.config.fused_optimizer)
         self.num_updates = int(state["num_updates"])
         if self.critic_target_augmenter is not None:
             self.critic_target_augmenter.load_state_dict(state["critic_target_augmenter"])
+
+
+def set_fused(optimizer: torch.optim.Optimizer, fused: bool) -> None:
+    """Apply the configured fused-kernel setting (a loaded state dict carries the saving run's)."""
+    for group in optimizer.param_groups:
+        group["fused"] = fused or None
 
 
 def _params(tdparams) -> list[nn.Parameter]:

@@ -122,11 +122,14 @@ def _export(args) -> int:
     from airl_torchrl.agents import agent_config_from_dict, make_agent, save_policy
     from airl_torchrl.io import load_checkpoint
 
+    from airl_torchrl.transforms import AbsorbingState
+
     state = load_checkpoint(args.checkpoint)
-    env = make_env(state["env_id"])
+    absorbing = bool(state.get("reward", {}).get("absorbing", False))  # AIRL / DAC runs
+    env = make_env(state["env_id"], transforms=[AbsorbingState()] if absorbing else ())
     agent = make_agent(env, agent_config_from_dict(state["agent_config"]))
     agent.load_state_dict_full(state["agent"])
-    save_policy(args.out, agent, state["env_id"], env, seed=state.get("seed"),
+    save_policy(args.out, agent, state["env_id"], env, seed=state.get("seed"), absorbing=absorbing,
                 env_steps=state["env_steps"], source_checkpoint=str(args.checkpoint),
                 eval_return=state["eval_history"][-1]["return"] if state["eval_history"] else None)
     print(f"exported {state['env_id']} policy at env step {state['env_steps']} -> {args.out}")

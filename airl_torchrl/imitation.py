@@ -16,7 +16,7 @@ from typing import Mapping, Sequence
 import torch
 from tensordict import TensorDict
 
-from airl_torchrl.agents import save_policy
+from airl_torchrl.agents import save_policy, set_fused
 from airl_torchrl.artifacts import demos_path
 from airl_torchrl.data import Demonstrations, load_demonstrations
 from airl_torchrl.envs import make_env
@@ -26,6 +26,7 @@ from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss, FastSACLoss
 from airl_torchrl.trainer import Trainer, make_replay_buffer
 from airl_torchrl.transforms import AbsorbingState, LearnedReward, wrap_absorbing_demonstrations
+from airl_torchrl.transforms.absorbing import absorbing_indicator
 
 METHODS = ("airl", "dac")
 
@@ -57,9 +58,10 @@ class DiscriminatorConfig:
             self.reward_input, self.generator_reward = IMPLEMENTATIONS[self.implementation]
         if not self.lr > 0 or self.batch_size <= 0:
             raise ValueError("discriminator lr and batch_size must be positive")
-        if self.policy_window is not None and self.policy_window < self.batch_size:
-            raise ValueError(f"discriminator.policy_window ({self.policy_window}) must be null "
-                             f"or at least the batch size ({self.batch_size})")
+        if self.policy_window is not None and (not isinstance(self.policy_window, int)
+                                               or self.policy_window < self.batch_size):
+            raise ValueError(f"discriminator.policy_window ({self.policy_window!r}) must be null "
+                             f"or an integer of at least the batch size ({self.batch_size})")
         self.hidden = tuple(int(h) for h in self.hidden)
         if self.normalize_obs and self.method != "airl":
             raise ValueError("discriminator.normalize_obs is implemented for AIRL only")
@@ -97,11 +99,13 @@ def load_expert_data(cfg: Mapping, env_id: str, base_env, absorbing: bool) -> De
 
 def expert_state_stats(expert: Demonstrations, absorbing: bool, min_scale: float = 1e-2):
     """Mean and std of the expert's observations (absorbing states excluded; the absorbing
-    indicator itself keeps loc 0, scale 1). ``min_scale`` keeps a constant entry finite."""
+    indicator itself keeps loc 0, scale 1). An entry constant in the expert data keeps scale 1;
+    ``min_scale`` bounds how much a nearly constant one is magnified."""
     obs = expert.data["observation"].float()
     if absorbing:
-        obs = obs[obs[:, -1] <= 0.5]
-    loc, scale = obs.mean(0), obs.std(0).clamp_min(min_scale)
+        obs = obs[~absorbing_indicator(obs).squeeze(-1)]
+    loc, std = obs.mean(0), obs.std(0)
+    scale = torch.where(std < 1e-6, torch.ones_like(std), std.clamp_min(min_scale))
     if absorbing:
         loc[-1], scale[-1] = 0.0, 1.0
     return loc, scale
@@ -180,7 +184,9 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
         disc = DACDiscriminator(obs_dim, act_dim, dcfg.hidden, dcfg.activation, absorbing=absorbing)
         loss = DACLoss(disc, gp_weight=dcfg.gp_weight)
     loss.to(device)
-    disc_opt = torch.optim.Adam(disc.parameters(), lr=dcfg.lr, fused=p.agent_cfg.fused_optimizer or None)
+    fused = p.agent_cfg.fused_optimizer
+    disc_opt = torch.optim.Adam(disc.parameters(), lr=dcfg.lr, fused=fused or None)
+    disc_opt.register_load_state_dict_post_hook(lambda opt: set_fused(opt, fused))  # on resume
     # the generator's buffer relabels every sampled batch with the current discriminator
     tcfg = p.trainer_cfg
     replay_buffer = make_replay_buffer(tcfg.buffer_size, tcfg.batch_size, device)
@@ -273,7 +279,7 @@ def train_imitation(cfg: Mapping) -> dict:
         save_policy(run_dir / f"seed_{seed}" / "policy.pt", trainer.agent, cfg["env"]["id"],
                     trainer.env, seed=seed, eval_return=final["return"],
                     env_steps=trainer.env_steps, command=command_line(),
-                    absorbing=bool(cfg.get("absorbing", True)))
+                    absorbing=trainer.reward_meta["absorbing"])
         if cfg["discriminator"].get("method", "airl") == "airl":
             save_reward_artifact(run_dir / f"seed_{seed}" / "reward.pt", trainer)
         results.append({"seed": seed, **{k: final[k] for k in final if k.startswith("return")},

@@ -56,7 +56,7 @@ def imitation_stage(cfg: dict, seed: int, stage_dir: Path) -> tuple[Path, Path, 
     save_reward_artifact(stage_dir / "reward.pt", trainer)
     save_policy(stage_dir / "policy.pt", trainer.agent, cfg["env"]["id"], trainer.env, seed=seed,
                 eval_return=final["return"], env_steps=trainer.env_steps, command=command_line(),
-                absorbing=bool(cfg.get("absorbing", True)))
+                absorbing=trainer.reward_meta["absorbing"])
     trainer.logger.close()
     return stage_dir / "reward.pt", stage_dir / "policy.pt", final
 

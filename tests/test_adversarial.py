@@ -227,7 +227,7 @@ def test_normalised_discriminator_f_and_gradient_penalty_by_hand(actor):
     loc, scale = torch.tensor([0.1, -0.2, 0.0]), torch.tensor([0.5, 2.0, 0.25])
     d = linear_airl("state_action")
     n = AIRLDiscriminator(3, 2, GAMMA, reward_input="state_action", hidden=(), normalize_obs=True)
-    n.load_state_dict({**d.state_dict(), "obs_loc": loc, "obs_scale": scale})
+    n.load_state_dict(d.state_dict(), strict=False)  # the weights; loc 0 and scale 1 so far
     n.set_obs_normalization(loc, scale)
     td = transitions(S, A, S2, [False, True])
     norm = lambda x: ((torch.tensor(x) - loc) / scale).tolist()  # noqa: E731
@@ -250,3 +250,18 @@ def test_normalised_discriminator_f_and_gradient_penalty_by_hand(actor):
         n.set_obs_normalization(loc, torch.zeros(3))
     with pytest.raises(ValueError, match="normalize_obs=False"):
         d.set_obs_normalization(loc, scale)
+
+
+def test_normalisation_leaves_absorbing_states_and_unbatched_inputs_alone():
+    n = AIRLDiscriminator(3, 2, GAMMA, hidden=(4,), absorbing=True, normalize_obs=True)
+    n.set_obs_normalization(torch.tensor([1.0, 2.0, 0.0]), torch.tensor([0.5, 0.1, 1.0]))
+    obs = torch.tensor([[0.0, 0.0, 1.0], [1.5, 2.1, 0.0]])  # absorbing, then a real state
+    assert torch.equal(n._norm(obs)[0], obs[0])  # not pulled to -loc/scale
+    assert torch.allclose(n._norm(obs)[1], torch.tensor([1.0, 1.0, 0.0]))
+    s_obs, _, s_next = n.input_scales(obs, None, obs.flip(0))
+    assert s_obs[0].tolist() == [1.0, 1.0, 1.0] and torch.allclose(s_obs[1], torch.tensor([0.5, 0.1, 1.0]))
+    assert s_next[1].tolist() == [1.0, 1.0, 1.0]
+    # a single transition without a batch dimension still scores (one V_omega pass for both)
+    f1 = n.score(obs[1], torch.zeros(2), obs[0], torch.tensor([False]))
+    fb = n.score(obs[1:], torch.zeros(1, 2), obs[:1], torch.tensor([[False]]))
+    assert f1.shape == (1,) and torch.allclose(f1, fb[0])

@@ -149,11 +149,22 @@ def test_policy_window_draws_only_the_newest_transitions_of_the_ring_buffer():
     assert len(set(rb.storage[big.policy_indices()]["x"].flatten().tolist())) == 10  # window > buffer
 
 
-def test_airl_run_with_a_policy_window_trains(tmp_path):
+def test_airl_run_with_a_policy_window_trains_on_the_newest_transitions(tmp_path):
     trainer = build_imitation_run(tiny_cfg(tmp_path, discriminator__policy_window=100), 0, tmp_path)
-    assert trainer.phases[0][1].policy_window == 100
+    du = trainer.phases[0][1]
+    drawn = []
+    def recording():
+        idx = type(du).policy_indices(du)
+        drawn.append((idx, len(du.policy_buffer)))
+        return idx
+    du.policy_indices = recording
     trainer.train()
-    assert trainer.phases[0][1].updates > 0
+    assert du.updates == len(drawn) > 0
+    for idx, n in drawn:  # no ring wrap at this size: the newest 100 are n - 100 .. n - 1
+        assert (idx >= n - 100).all() and (idx < n).all()
+    assert trainer.reward_loss.policy_log_prob is not None  # sac_loss=fast: closed-form log pi
+    plain = build_imitation_run(tiny_cfg(tmp_path, agent__sac_loss="torchrl"), 0, tmp_path / "p")
+    assert plain.reward_loss.policy_log_prob is None  # SACLoss: the actor's TanhNormal
 
 
 def test_cli_evaluates_an_imitation_policy_with_the_absorbing_indicator(tmp_path, capsys):
@@ -205,5 +216,33 @@ def test_expert_state_stats_leave_out_absorbing_states():
     obs = torch.tensor([[1.0, 10.0, 0.0], [3.0, 10.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
     loc, scale = expert_state_stats(Demonstrations(TensorDict({"observation": obs}, [4]), {}), True)
     assert loc.tolist() == [2.0, 10.0, 0.0]  # the two real states only; indicator loc 0
-    assert scale[0].item() == pytest.approx(2 ** 0.5) and scale[1].item() == pytest.approx(1e-2)  # floor
-    assert scale[2].item() == 1.0
+    assert scale[0].item() == pytest.approx(2 ** 0.5)
+    assert scale[1].item() == 1.0 and scale[2].item() == 1.0  # constant entry; the indicator
+    obs[0, 1] = 10.001  # nearly constant: magnified at most 1 / min_scale
+    _, scale = expert_state_stats(Demonstrations(TensorDict({"observation": obs}, [4]), {}), True)
+    assert scale[1].item() == pytest.approx(1e-2)
+
+
+def test_export_policy_of_an_airl_checkpoint_keeps_the_absorbing_indicator(tmp_path, capsys):
+    from airl_torchrl.cli import main
+    from airl_torchrl.io import load_checkpoint
+
+    trainer = build_imitation_run(tiny_cfg(tmp_path, trainer__total_steps=200), 0, tmp_path / "run")
+    trainer.train()
+    out = tmp_path / "exported.pt"
+    assert main(["export-policy", "--checkpoint", str(tmp_path / "run" / "checkpoint.pt"),
+                 "--out", str(out)]) == 0
+    assert load_checkpoint(out)["absorbing"] is True
+    capsys.readouterr()
+    assert main(["evaluate", "--env", "PointMazeRight-v0", "--episodes", "1", "--policy", str(out)]) == 0
+    assert json.loads(capsys.readouterr().out)["length"] == 100
+
+
+def test_discriminator_optimizer_keeps_the_configured_fused_setting_on_load(tmp_path):
+    trainer = build_imitation_run(tiny_cfg(tmp_path), 0, tmp_path / "run")
+    opt = trainer.extra_state["discriminator_optimizer"]
+    assert opt.param_groups[0]["fused"] is True  # agent.fused_optimizer=true (the default)
+    saved = opt.state_dict()
+    saved["param_groups"][0]["fused"] = None  # a checkpoint of a for-loop-Adam run
+    opt.load_state_dict(saved)
+    assert opt.param_groups[0]["fused"] is True

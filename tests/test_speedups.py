@@ -276,10 +276,13 @@ def test_fast_log_prob_is_the_actors_tanh_normal_density():
         clamped = act.clamp(airl.action_min, airl.action_max)
         mine = agent.loss.log_prob(obs, clamped).unsqueeze(-1)
         assert torch.isfinite(ref).all() and ref.std() > 0.5  # the bounds matter
-        assert torch.allclose(mine, ref, atol=2e-4, rtol=1e-4), (mine - ref).abs().max()
+        assert torch.allclose(mine, ref, atol=1e-4, rtol=1e-5), (mine - ref).abs().max()
         agent.update(batches[1].clone())
     with pytest.raises(RuntimeError):  # wrong observation width: no silent broadcasting
         agent.loss.log_prob(torch.zeros(2, 5), torch.zeros(2, 1))
+    # any batch shape, as TanhNormal takes
+    lp = agent.loss.log_prob(obs[:8].reshape(2, 4, 3), clamped[:8].reshape(2, 4, 1))
+    assert lp.shape == (2, 4) and torch.allclose(lp.flatten(), agent.loss.log_prob(obs[:8], clamped[:8]))
 
 
 def test_airl_loss_with_the_closed_form_log_pi_gives_the_same_losses():

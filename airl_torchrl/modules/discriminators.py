@@ -81,12 +81,21 @@ class AIRLDiscriminator(nn.Module):
         self.obs_scale.copy_(scale)
 
     def _norm(self, obs: torch.Tensor) -> torch.Tensor:
-        return (obs - self.obs_loc) / self.obs_scale if self.normalize_obs else obs
+        if not self.normalize_obs:
+            return obs
+        normed = (obs - self.obs_loc) / self.obs_scale
+        # the absorbing state stays (0, ..., 0, 1): -loc/scale would put it far off (Hopper: -25)
+        return torch.where(obs[..., -1:] > 0.5, obs, normed) if self.absorbing else normed
 
-    def input_scales(self) -> tuple[torch.Tensor | float, ...]:
-        """Per-entry scale of each of :meth:`inputs`: d f / d(normalised x) = scale * d f / dx."""
-        s = self.obs_scale if self.normalize_obs else 1.0
-        return (s, 1.0, s)
+    def input_scales(self, obs, act, next_obs) -> tuple[torch.Tensor | float, ...]:
+        """Per-entry scale of each of :meth:`inputs`: d f / d(normalised x) = scale * d f / dx
+        (1 for absorbing states, which are not normalised)."""
+        if not self.normalize_obs:
+            return (1.0, 1.0, 1.0)
+        def scale(o):
+            return (torch.where(o[..., -1:] > 0.5, torch.ones_like(o), self.obs_scale.expand_as(o))
+                    if self.absorbing else self.obs_scale)
+        return (scale(obs), 1.0, scale(next_obs))
 
     def inputs(self, obs, act, next_obs) -> tuple[torch.Tensor, ...]:
         return (obs, mask_absorbing_action(obs, act) if self.absorbing else act, next_obs)
@@ -104,7 +113,7 @@ class AIRLDiscriminator(nn.Module):
     def score(self, obs, act, next_obs, terminated) -> torch.Tensor:
         """f(s, a, s') = g + gamma (1 - terminated) h(s') - h(s)   (eq. 3.2-3.3)."""
         not_terminal = 1.0 - terminated.to(obs.dtype)
-        h_s, h_next = self.h(torch.cat([obs, next_obs])).chunk(2)  # one pass of V_omega for both
+        h_s, h_next = self.h(torch.stack([obs, next_obs])).unbind(0)  # one V_omega pass for both
         return self.g(obs, act) + self.gamma * not_terminal * h_next - h_s
 
     def f(self, obs, act, next_obs, terminated) -> torch.Tensor:

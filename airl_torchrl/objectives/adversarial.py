@@ -90,7 +90,8 @@ class AdversarialLoss(LossModule):
             grads = torch.autograd.grad(score.sum(), mix, create_graph=create_graph,
                                         allow_unused=True)
         # in the discriminator's normalised coordinates, where it has them (chain rule)
-        scales = getattr(self.discriminator, "input_scales", lambda: (1.0,) * len(grads))()
+        input_scales = getattr(self.discriminator, "input_scales", None)
+        scales = input_scales(*mix) if input_scales is not None else (1.0,) * len(grads)
         # inputs the score does not use (the action of a state-only r_psi) have zero gradient
         norm = torch.sqrt(sum((g * s).pow(2).sum(-1) for g, s in zip(grads, scales)
                               if g is not None) + 1e-12)

@@ -147,11 +147,12 @@ class FastSACLoss(SACLoss):
         u = (a - loc_a) / scale_a, z = atanh(u),
         log pi = sum_j [log N(z_j; mu_j, sigma_j) - log(1 - u_j^2) - log scale_a_j].
         Actions must lie strictly inside the bounds (AIRLLoss clamps them first)."""
-        loc, scale = self.gaussian(obs)
-        u = (action - self._act_loc) / self._act_scale
+        batch = obs.shape[:-1]
+        loc, scale = self.gaussian(obs.reshape(-1, obs.shape[-1]))  # addmm wants 2-D
+        u = (action.reshape(loc.shape) - self._act_loc) / self._act_scale
         z = torch.atanh(u)
         return (-0.5 * ((z - loc) / scale).pow(2) - scale.log() - _LOG_SQRT_2PI
-                - torch.log1p(-u.pow(2)) - self._act_scale.log()).sum(-1)
+                - torch.log1p(-u.pow(2)) - self._act_scale.log()).sum(-1).reshape(batch)
 
     def q_values(self, obs: Tensor, action: Tensor, params: TensorDictBase | list) -> Tensor:
         """Q_i(s, a) of every stacked critic: [N, B] (``params``: stacked parameters or their
