@@ -100,17 +100,21 @@ def _demos(args) -> int:
     return 0
 
 
-def _evaluate(args) -> int:
+def _make_env(env_id: str, absorbing: bool, **kwargs):
+    """The env, with the absorbing-state indicator that imitation (AIRL, DAC) policies read."""
     from airl_torchrl import make_env
-    from airl_torchrl.agents import load_policy
-    from airl_torchrl.evaluation import evaluate
-
-    from airl_torchrl.io import load_checkpoint
     from airl_torchrl.transforms import AbsorbingState
 
-    # imitation policies (AIRL, DAC) see the absorbing-state indicator: the artifact says so
+    return make_env(env_id, transforms=[AbsorbingState()] if absorbing else (), **kwargs)
+
+
+def _evaluate(args) -> int:
+    from airl_torchrl.agents import load_policy
+    from airl_torchrl.evaluation import evaluate
+    from airl_torchrl.io import load_checkpoint
+
     absorbing = args.absorbing or bool(load_checkpoint(args.policy).get("absorbing", False))
-    env = make_env(args.env, seed=args.seed, transforms=[AbsorbingState()] if absorbing else ())
+    env = _make_env(args.env, absorbing, seed=args.seed)
     policy = load_policy(args.policy, env)
     print(json.dumps(evaluate(env, policy, args.episodes), indent=2))
     return 0
@@ -118,15 +122,12 @@ def _evaluate(args) -> int:
 
 def _export(args) -> int:
     """A trainer checkpoint (e.g. an earlier, better one: checkpoint.pt.prev) -> policy artifact."""
-    from airl_torchrl import make_env
     from airl_torchrl.agents import agent_config_from_dict, make_agent, save_policy
     from airl_torchrl.io import load_checkpoint
 
-    from airl_torchrl.transforms import AbsorbingState
-
     state = load_checkpoint(args.checkpoint)
     absorbing = bool(state.get("reward", {}).get("absorbing", False))  # AIRL / DAC runs
-    env = make_env(state["env_id"], transforms=[AbsorbingState()] if absorbing else ())
+    env = _make_env(state["env_id"], absorbing)
     agent = make_agent(env, agent_config_from_dict(state["agent_config"]))
     agent.load_state_dict_full(state["agent"])
     save_policy(args.out, agent, state["env_id"], env, seed=state.get("seed"), absorbing=absorbing,

@@ -21,12 +21,13 @@ import torch
 from torch import nn
 
 from airl_torchrl.modules.networks import make_mlp
+from airl_torchrl.transforms.absorbing import absorbing_indicator
 
 REWARD_INPUTS = ("state", "state_action")
 
 
 def mask_absorbing_action(obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-    return act * (obs[..., -1:] <= 0.5).to(act.dtype)
+    return act * (~absorbing_indicator(obs)).to(act.dtype)
 
 
 class DACDiscriminator(nn.Module):
@@ -85,7 +86,7 @@ class AIRLDiscriminator(nn.Module):
             return obs
         normed = (obs - self.obs_loc) / self.obs_scale
         # the absorbing state stays (0, ..., 0, 1): -loc/scale would put it far off (Hopper: -25)
-        return torch.where(obs[..., -1:] > 0.5, obs, normed) if self.absorbing else normed
+        return torch.where(absorbing_indicator(obs), obs, normed) if self.absorbing else normed
 
     def input_scales(self, obs, act, next_obs) -> tuple[torch.Tensor | float, ...]:
         """Per-entry scale of each of :meth:`inputs`: d f / d(normalised x) = scale * d f / dx
@@ -93,7 +94,7 @@ class AIRLDiscriminator(nn.Module):
         if not self.normalize_obs:
             return (1.0, 1.0, 1.0)
         def scale(o):
-            return (torch.where(o[..., -1:] > 0.5, torch.ones_like(o), self.obs_scale.expand_as(o))
+            return (torch.where(absorbing_indicator(o), torch.ones_like(o), self.obs_scale.expand_as(o))
                     if self.absorbing else self.obs_scale)
         return (scale(obs), 1.0, scale(next_obs))
 
