@@ -45,10 +45,13 @@ class AgentConfig:
     tau: float = 0.005
     hidden: Sequence[int] = (256, 256)
     activation: str = "relu"
-    # SAC: fixed temperature (thesis: 0.2) or learned with target entropy -|A|
+    # SAC: fixed temperature (thesis: 0.2) or learned with target entropy -|A| ("auto") or a
+    # given one; min_alpha floors the learned temperature (None: no floor)
     alpha: float = 0.2
     learn_alpha: bool = True
     alpha_lr: float = 3e-4
+    target_entropy: float | str = "auto"
+    min_alpha: float | None = None
     # Every `actor_every` critic updates, one actor update (TD3: 2; thesis' SAC in AIRL: 2)
     actor_every: int = 1
     # TD3 target-policy smoothing and the exploration noise of TD3/DDPG (fractions of max action)
@@ -85,6 +88,10 @@ class AgentConfig:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if self.actor_every < 1:
             raise ValueError(f"actor_every must be >= 1, got {self.actor_every}")
+        if self.target_entropy != "auto" and not isinstance(self.target_entropy, (int, float)):
+            raise ValueError(f"target_entropy must be 'auto' or a number, got {self.target_entropy!r}")
+        if self.min_alpha is not None and not 0 < self.min_alpha <= self.alpha:
+            raise ValueError(f"min_alpha must be in (0, alpha={self.alpha}], got {self.min_alpha}")
         if self.sac_loss not in ("torchrl", "fast"):
             raise ValueError(f"sac_loss must be 'torchrl' or 'fast', got {self.sac_loss!r}")
         if self.actor not in ("gaussian", "mcp"):
@@ -231,7 +238,8 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
     qvalue = make_qvalue(obs_spec, act_spec, **kw)
     if cfg.algorithm == "sac":
         sac_kw = dict(num_qvalue_nets=2, loss_function=cfg.loss_function, alpha_init=cfg.alpha,
-                      fixed_alpha=not cfg.learn_alpha, target_entropy="auto",
+                      fixed_alpha=not cfg.learn_alpha, target_entropy=cfg.target_entropy,
+                      min_alpha=cfg.min_alpha,
                       action_spec=act_spec, delay_qvalue=True)
         if cfg.sac_loss == "fast" and cfg.actor == "gaussian":
             from airl_torchrl.objectives.sac_fast import FastSACLoss

@@ -90,12 +90,30 @@ def test_fixed_and_learned_temperature(env):
     assert float(learned.loss.target_entropy) == -env.action_spec.shape[-1]
 
 
+@pytest.mark.parametrize("sac_loss", ["torchrl", "fast"])
+def test_target_entropy_and_temperature_floor(env, sac_loss):
+    # a target entropy far below any reachable one drives alpha down: fast with a large alpha_lr
+    kw = dict(algorithm="sac", alpha=0.2, alpha_lr=0.5, target_entropy=-100.0, sac_loss=sac_loss, **SMALL)
+    free = make_agent(env, AgentConfig(**kw))
+    floored = make_agent(env, AgentConfig(min_alpha=0.1, **kw))
+    assert float(free.loss.target_entropy) == -100.0
+    b = random_batch(env)
+    for _ in range(5):
+        free.update(b)
+        out = floored.update(b)
+    assert float(free.loss.log_alpha.detach().exp()) < 0.05
+    # the alpha used in the losses is held at the floor
+    assert float(out["alpha"]) == pytest.approx(0.1, rel=1e-5)
+
+
 @pytest.mark.parametrize("bad, match", [
     (dict(algorithm="ppo"), "unknown algorithm"),
     (dict(lr=0.0), "lr must be positive"),
     (dict(lr=-1e-3), "lr must be positive"),
     (dict(gamma=1.0), "gamma"),
     (dict(actor_every=0), "actor_every"),
+    (dict(target_entropy="high"), "target_entropy"),
+    (dict(min_alpha=0.5, alpha=0.2), "min_alpha"),
 ])
 def test_bad_agent_config_is_rejected(bad, match):
     with pytest.raises(ValueError, match=match):

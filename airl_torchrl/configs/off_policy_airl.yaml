@@ -18,6 +18,8 @@ agent:
   alpha: 0.2
   learn_alpha: true       # the thesis reuses each expert's temperature setting (Table 3.1)
   alpha_lr: 1.0e-3
+  target_entropy: auto    # -|A|; a number keeps the generator wider (docs/results_ch3.md)
+  min_alpha: null         # a floor for the learned temperature
   actor_every: 2
   loss_function: l2
   actor: gaussian          # gaussian | mcp (chapter 5: k Gaussian primitives, gating)
