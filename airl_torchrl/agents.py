@@ -52,6 +52,10 @@ class AgentConfig:
     alpha_lr: float = 3e-4
     target_entropy: float | str = "auto"
     min_alpha: float | None = None
+    # optional linear schedule of the target entropy: from target_entropy to target_entropy_final
+    # between generator updates target_entropy_anneal = (begin, end) (None: constant)
+    target_entropy_final: float | str | None = None
+    target_entropy_anneal: Sequence[int] | None = None
     # Every `actor_every` critic updates, one actor update (TD3: 2; thesis' SAC in AIRL: 2)
     actor_every: int = 1
     # TD3 target-policy smoothing and the exploration noise of TD3/DDPG (fractions of max action)
@@ -90,6 +94,20 @@ class AgentConfig:
             raise ValueError(f"actor_every must be >= 1, got {self.actor_every}")
         if self.target_entropy != "auto" and not isinstance(self.target_entropy, (int, float)):
             raise ValueError(f"target_entropy must be 'auto' or a number, got {self.target_entropy!r}")
+        if (self.target_entropy_final is None) != (self.target_entropy_anneal is None):
+            raise ValueError("target_entropy_final and target_entropy_anneal=(begin, end) go together, "
+                             f"got {self.target_entropy_final!r} and {self.target_entropy_anneal!r}")
+        if self.target_entropy_final is not None:
+            if self.target_entropy_final != "auto" and not isinstance(self.target_entropy_final,
+                                                                     (int, float)):
+                raise ValueError("target_entropy_final must be 'auto' or a number, "
+                                 f"got {self.target_entropy_final!r}")
+            anneal = tuple(self.target_entropy_anneal)
+            if len(anneal) != 2 or not 0 <= anneal[0] <= anneal[1]:
+                raise ValueError("target_entropy_anneal must be (begin, end) generator updates with "
+                                 f"0 <= begin <= end, got {self.target_entropy_anneal!r}")
+            if not (self.algorithm == "sac" and self.learn_alpha):
+                raise ValueError("a target-entropy schedule needs SAC with a learned temperature")
         if self.min_alpha is not None and not 0 < self.min_alpha <= self.alpha:
             raise ValueError(f"min_alpha must be in (0, alpha={self.alpha}], got {self.min_alpha}")
         if self.sac_loss not in ("torchrl", "fast"):
@@ -114,7 +132,8 @@ class AgentConfig:
 class OffPolicyAgent(nn.Module):
     def __init__(self, loss: LossModule, groups: Sequence[OptimGroup], target_updater: SoftUpdate,
                  policy_explore: nn.Module, policy_eval: nn.Module, target_every: int = 1,
-                 config: AgentConfig | None = None, critic_target_augmenter=None):
+                 config: AgentConfig | None = None, critic_target_augmenter=None,
+                 target_entropy_schedule: tuple[int, int, float, float] | None = None):
         super().__init__()
         # called on each batch before the loss: trains its own networks and returns the batch
         # the critic target is computed from (chapter 4's doubly-robust control variate)
@@ -127,6 +146,8 @@ class OffPolicyAgent(nn.Module):
         self.target_every = target_every
         self.config = config
         self.num_updates = 0
+        # (begin, end, start value, final value) of a linear target-entropy schedule, or None
+        self.target_entropy_schedule = target_entropy_schedule
         self.bf16 = bool(config is not None and config.bf16)
         self._device_type = next(loss.parameters()).device.type
         self._forward_backward = self._forward_backward_eager
@@ -150,6 +171,8 @@ class OffPolicyAgent(nn.Module):
         aux = None
         if self.critic_target_augmenter is not None:
             batch, aux = self.critic_target_augmenter(batch)
+        if self.target_entropy_schedule is not None:
+            self.loss.target_entropy.fill_(self.scheduled_target_entropy())
         due = [g for g in self.groups if self.num_updates % g.every == 0]
         keys = tuple(k for g in due for k in g.loss_keys)
         for g in self.groups:
@@ -167,6 +190,12 @@ class OffPolicyAgent(nn.Module):
             self.target_updater.step()
         self.num_updates += 1
         return losses.update(aux) if aux is not None else losses
+
+    def scheduled_target_entropy(self) -> float:
+        """The target entropy of the schedule at the current update (linear from begin to end)."""
+        begin, end, start, final = self.target_entropy_schedule
+        frac = 1.0 if self.num_updates >= end else max(self.num_updates - begin, 0) / max(end - begin, 1)
+        return start + (final - start) * frac
 
     @torch.no_grad()
     def critic_estimate(self, td: TensorDictBase) -> torch.Tensor:
@@ -296,8 +325,14 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
     with torch.no_grad():
         fake = env.fake_tensordict().to(device)
         actor(fake.clone())
+    schedule = None
+    if cfg.target_entropy_final is not None:
+        final = cfg.target_entropy_final
+        final = -float(act_spec.shape[-1]) if final == "auto" else float(final)
+        begin, end = (int(u) for u in cfg.target_entropy_anneal)
+        schedule = (begin, end, float(loss.target_entropy), final)
     return OffPolicyAgent(loss, groups, updater, policy_explore, actor, target_every, cfg,
-                          critic_target_augmenter=augmenter)
+                          critic_target_augmenter=augmenter, target_entropy_schedule=schedule)
 
 
 def agent_config_from_dict(d: dict) -> AgentConfig:

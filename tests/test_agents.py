@@ -1,4 +1,5 @@
 """SAC / TD3 / DDPG agents built on TorchRL's losses: what gets trained, when, and targets."""
+import math
 import pytest
 import torch
 from tensordict import TensorDict
@@ -106,8 +107,47 @@ def test_target_entropy_and_temperature_floor(env, sac_loss):
     assert float(out["alpha"]) == pytest.approx(0.1, rel=1e-5)
 
 
+@pytest.mark.parametrize("sac_loss", ["torchrl", "fast"])
+def test_target_entropy_schedule(env, sac_loss):
+    # 0 until update 2, linear to -|A| at update 6, then held; the loss uses the scheduled value
+    cfg = AgentConfig(algorithm="sac", target_entropy=0.0, target_entropy_final="auto",
+                      target_entropy_anneal=(2, 6), sac_loss=sac_loss, **SMALL)
+    agent = make_agent(env, cfg)
+    n_act = env.action_spec.shape[-1]
+    b = random_batch(env)
+    seen = []
+    for _ in range(8):
+        agent.update(b)
+        seen.append(float(agent.loss.target_entropy))
+    expected = [0.0, 0.0, 0.0, -0.25 * n_act, -0.5 * n_act, -0.75 * n_act, -n_act, -n_act]
+    assert seen == pytest.approx(expected)
+    # a resumed agent continues the schedule from its restored update counter
+    resumed = make_agent(env, cfg)
+    state = agent.state_dict_full()
+    resumed.load_state_dict_full(state)
+    assert resumed.scheduled_target_entropy() == pytest.approx(-n_act)
+    agent.num_updates = 4
+    assert agent.scheduled_target_entropy() == pytest.approx(-0.5 * n_act)
+    # the alpha loss follows the schedule: a start far above the reachable entropy raises alpha
+    # (Adam steps of +alpha_lr), the scheduled final target far below it lowers alpha
+    kw = dict(algorithm="sac", target_entropy=100.0, alpha_lr=0.5, sac_loss=sac_loss, **SMALL)
+    const = make_agent(env, AgentConfig(**kw))
+    low = make_agent(env, AgentConfig(target_entropy_final=-100.0, target_entropy_anneal=(0, 0), **kw))
+    for _ in range(3):
+        low.update(b)
+        const.update(b)
+    assert float(const.loss.log_alpha) > math.log(0.2) + 1.0
+    assert float(low.loss.log_alpha) < math.log(0.2) - 1.0
+
+
 @pytest.mark.parametrize("bad, match", [
     (dict(algorithm="ppo"), "unknown algorithm"),
+    (dict(target_entropy_final=-2.0), "go together"),
+    (dict(target_entropy_anneal=(0, 10)), "go together"),
+    (dict(target_entropy_final="low", target_entropy_anneal=(0, 10)), "target_entropy_final"),
+    (dict(target_entropy_final=-2.0, target_entropy_anneal=(10, 5)), "begin <= end"),
+    (dict(target_entropy_final=-2.0, target_entropy_anneal=(0, 5), learn_alpha=False),
+     "learned temperature"),
     (dict(lr=0.0), "lr must be positive"),
     (dict(lr=-1e-3), "lr must be positive"),
     (dict(gamma=1.0), "gamma"),

@@ -20,6 +20,8 @@ agent:
   alpha_lr: 1.0e-3
   target_entropy: auto    # -|A|; a number keeps the generator wider (docs/results_ch3.md)
   min_alpha: null         # a floor for the learned temperature
+  target_entropy_final: null   # with target_entropy_anneal=[begin, end] generator updates: a
+  target_entropy_anneal: null  # linear schedule from target_entropy to this (auto = -|A|)
   actor_every: 2
   loss_function: l2
   actor: gaussian          # gaussian | mcp (chapter 5: k Gaussian primitives, gating)
