@@ -48,6 +48,9 @@ class DiscriminatorConfig:
     policy_window: int | None = None
     # AIRL: g, h and the gradient penalty on states normalised by the expert's state mean/std
     normalize_obs: bool = False
+    # stop training D after this many updates (None: train it throughout): the generator then
+    # optimises a fixed r_psi, e.g. while its entropy target is annealed (docs/results_ch3.md)
+    max_updates: int | None = None
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -62,6 +65,10 @@ class DiscriminatorConfig:
                                                or self.policy_window < self.batch_size):
             raise ValueError(f"discriminator.policy_window ({self.policy_window!r}) must be null "
                              f"or an integer of at least the batch size ({self.batch_size})")
+        if self.max_updates is not None and (not isinstance(self.max_updates, int)
+                                             or self.max_updates < 0):
+            raise ValueError(f"discriminator.max_updates must be null or a non-negative integer, "
+                             f"got {self.max_updates!r}")
         self.hidden = tuple(int(h) for h in self.hidden)
         if self.normalize_obs and self.method != "airl":
             raise ValueError("discriminator.normalize_obs is implemented for AIRL only")
@@ -115,11 +122,19 @@ class DiscriminatorUpdate:
     """One discriminator step on a fresh expert batch and a fresh policy batch."""
 
     def __init__(self, loss, optimizer, expert_buffer, policy_buffer, batch_size: int,
-                 policy_window: int | None = None):
+                 policy_window: int | None = None, max_updates: int | None = None):
         self.loss, self.optimizer = loss, optimizer
         self.expert_buffer, self.policy_buffer = expert_buffer, policy_buffer
         self.batch_size, self.policy_window = batch_size, policy_window
+        self.max_updates = max_updates
         self.updates = 0
+
+    @property
+    def steps_taken(self) -> int:
+        """Optimizer steps so far: Adam's own counter, so a resumed run keeps its count."""
+        for state in self.optimizer.state.values():
+            return int(state["step"])
+        return 0
 
     def policy_indices(self) -> torch.Tensor:
         """Storage indices of D's policy batch: uniform over the buffer, or over its last
@@ -131,6 +146,8 @@ class DiscriminatorUpdate:
         return (self.policy_buffer._writer._cursor - 1 - age) % n
 
     def __call__(self):
+        if self.max_updates is not None and self.steps_taken >= self.max_updates:
+            return None  # D is frozen: nothing to train or log
         # the policy batch is read from the storage directly: the generator's buffer would
         # relabel it with LearnedReward, which D does not use
         idx = self.policy_indices()
@@ -193,7 +210,7 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     replay_buffer.append_transform(LearnedReward(loss.reward))
     expert_buffer = expert.replay_buffer(dcfg.batch_size, device=device)
     disc_update = DiscriminatorUpdate(loss, disc_opt, expert_buffer, replay_buffer, dcfg.batch_size,
-                                      dcfg.policy_window)
+                                      dcfg.policy_window, dcfg.max_updates)
     phases = [("discriminator", disc_update),
               ("agent", lambda: agent.update(replay_buffer.sample()))]
     reward_meta = {"env_id": p.env_id, "method": dcfg.method, "absorbing": absorbing,

@@ -96,7 +96,7 @@ def make_replay_buffer(size: int, batch_size: int, device: str | torch.device = 
                                   batch_size=batch_size)
 
 
-Phase = Callable[[], TensorDictBase]
+Phase = Callable[[], "TensorDictBase | None"]  # None: the phase did nothing this call
 
 
 class DirectStepper:
@@ -176,11 +176,18 @@ class Trainer:
         if self.cfg.schedule == "step":
             for _ in range(n_updates):
                 for name, phase in self.phases:
-                    self._last_losses[name] = phase()
+                    self._record(name, phase())
         else:  # Algorithm 1: each phase as a block of n_updates
             for name, phase in self.phases:
                 for _ in range(n_updates):
-                    self._last_losses[name] = phase()
+                    self._record(name, phase())
+
+    def _record(self, name: str, losses: TensorDictBase | None) -> None:
+        # a phase that did nothing (a frozen discriminator) returns None: log nothing stale
+        if losses is None:
+            self._last_losses.pop(name, None)
+        else:
+            self._last_losses[name] = losses
 
     def _updates_due(self, data: TensorDictBase) -> int:
         cfg = self.cfg

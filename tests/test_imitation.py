@@ -130,6 +130,30 @@ def test_bad_imitation_config(tmp_path):
         build_imitation_run(tiny_cfg(tmp_path, discriminator__implementation=7), 0, tmp_path / "c")
     with pytest.raises(ValueError, match="policy_window"):
         build_imitation_run(tiny_cfg(tmp_path, discriminator__policy_window=10), 0, tmp_path / "d")
+    with pytest.raises(ValueError, match="max_updates"):
+        build_imitation_run(tiny_cfg(tmp_path, discriminator__max_updates=-1), 0, tmp_path / "e")
+
+
+def test_discriminator_frozen_after_max_updates_also_when_resumed(tmp_path):
+    # 400 steps, 200 of warm-up, 100-step episodes: Algorithm 1 gives 300 updates of each phase
+    # (the episodes ending at steps 200, 300, 400)
+    trainer = build_imitation_run(tiny_cfg(tmp_path, discriminator__max_updates=50), 0, tmp_path)
+    trainer.train()
+    du = trainer.phases[0][1]
+    assert du.steps_taken == 50 and trainer.agent.num_updates == 300
+    assert "discriminator" not in trainer._last_losses  # nothing stale logged once frozen
+    frozen = {k: v.clone() for k, v in du.loss.discriminator.state_dict().items()}
+    resumed = build_imitation_run(tiny_cfg(tmp_path, discriminator__max_updates=50,
+                                           trainer__total_steps=600), 0, tmp_path)
+    resumed.fit(resume=True)
+    du2 = resumed.phases[0][1]
+    assert du2.steps_taken == 50 and resumed.agent.num_updates == 500
+    for k, v in du2.loss.discriminator.state_dict().items():
+        assert torch.equal(v, frozen[k]), k
+    # without the limit the same run trains D on every update
+    free = build_imitation_run(tiny_cfg(tmp_path / "free"), 0, tmp_path / "free")
+    free.train()
+    assert free.phases[0][1].steps_taken == free.agent.num_updates == 300
 
 
 def test_policy_window_draws_only_the_newest_transitions_of_the_ring_buffer():
