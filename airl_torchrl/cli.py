@@ -120,13 +120,27 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _checkpoint_absorbing(state: dict) -> bool:
+    """Whether the run's policy reads the absorbing indicator: AIRL / DAC runs say so in their
+    reward metadata, transfer runs in their own entry (older ones: their reward artifact's)."""
+    if "absorbing" in state:
+        return bool(state["absorbing"])
+    if "reward" in state:
+        return bool(state["reward"].get("absorbing", False))
+    if "reward_artifact" in state:
+        from airl_torchrl.imitation import load_reward_artifact
+
+        return bool(load_reward_artifact(state["reward_artifact"]).metadata["absorbing"])
+    return False
+
+
 def _export(args) -> int:
     """A trainer checkpoint (e.g. an earlier, better one: checkpoint.pt.prev) -> policy artifact."""
     from airl_torchrl.agents import agent_config_from_dict, make_agent, save_policy
     from airl_torchrl.io import load_checkpoint
 
     state = load_checkpoint(args.checkpoint)
-    absorbing = bool(state.get("reward", {}).get("absorbing", False))  # AIRL / DAC runs
+    absorbing = _checkpoint_absorbing(state)
     env = _make_env(state["env_id"], absorbing)
     agent = make_agent(env, agent_config_from_dict(state["agent_config"]))
     agent.load_state_dict_full(state["agent"])

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Mapping
 
-from airl_torchrl.agents import load_policy
+from airl_torchrl.agents import load_policy, save_policy
 from airl_torchrl.artifacts import expert_path
 from airl_torchrl.envs import check_env_id, make_env
 from airl_torchrl.evaluation import evaluate
@@ -48,7 +48,6 @@ def check_transfer_config(cfg: dict) -> None:
 
 
 def imitation_stage(cfg: dict, seed: int, stage_dir: Path) -> tuple[Path, Path, dict]:
-    from airl_torchrl.agents import save_policy
     from airl_torchrl.experiment import command_line
 
     trainer = build_imitation_run(cfg, seed, stage_dir)
@@ -99,7 +98,9 @@ def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_
         set_mcp_trainable(agent.policy_eval, t.get("mcp_train", "all"))
     trainer = Trainer(p.trainer_cfg, p.env, p.eval_env, agent, run_dir, logger=p.logger,
                       replay_buffer=p.replay_buffer(), extra_eval_rewards={"learned": reward},
-                      checkpoint_meta={**p.checkpoint_meta(seed), "reward_artifact": str(reward_path)})
+                      checkpoint_meta={**p.checkpoint_meta(seed), "reward_artifact": str(reward_path),
+                                       "absorbing": absorbing})
+    trainer.absorbing = absorbing
     return trainer
 
 
@@ -136,6 +137,11 @@ def run_transfer(cfg: Mapping) -> dict:
                                                       int(cfg["trainer"]["eval_episodes"]))["return"]
         t0 = time.perf_counter()
         final = trainer.train()
+        # the transferred policy as an artifact (airl-torchrl evaluate --policy ...)
+        save_policy(seed_dir / "transfer" / "policy.pt", trainer.agent, target, trainer.eval_env,
+                    seed=seed, eval_return=final["return"], env_steps=trainer.env_steps,
+                    command=command_line(), absorbing=trainer.absorbing,
+                    reward_artifact=str(reward_path))
         row.update({"transfer_return": final["return"], "transfer_return_learned": final["return_learned"],
                     "env_steps": trainer.env_steps, "transfer_seconds": time.perf_counter() - t0})
         trainer.logger.close()

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from airl_torchrl.artifacts import reward_path
 from airl_torchrl.cli import build_parser, console, main
@@ -90,6 +91,25 @@ def test_transfer_runs_from_the_shipped_reward(tmp_path, capsys):
     assert printed["target"] == "PointMazeRight-v0" and printed["seeds"][0]["env_steps"] == 200
     assert (run / "seed_0" / "transfer" / "eval.csv").is_file()
     assert not (run / "seed_0" / "imitation").exists()  # the reward was given
+    # the transferred policy is an artifact that reads the absorbing indicator, and a transfer
+    # checkpoint exports the same policy (also one saved without the "absorbing" entry)
+    from airl_torchrl.cli import _checkpoint_absorbing
+    from airl_torchrl.io import load_checkpoint
+
+    policy = load_checkpoint(run / "seed_0" / "transfer" / "policy.pt")
+    assert policy["absorbing"] is True and policy["env_id"] == "PointMazeRight-v0"
+    ckpt = run / "seed_0" / "transfer" / "checkpoint.pt"
+    assert console(["export-policy", "--checkpoint", str(ckpt), "--out", str(tmp_path / "p.pt")]) == 0
+    exported = load_checkpoint(tmp_path / "p.pt")
+    assert exported["absorbing"] is True
+    for k, v in policy["actor"].items():  # the last weights, as the run saved them
+        assert torch.equal(v, exported["actor"][k]), k
+    old = {k: v for k, v in load_checkpoint(ckpt).items() if k != "absorbing"}
+    assert _checkpoint_absorbing(old) is True  # read from its reward artifact
+    capsys.readouterr()
+    assert console(["evaluate", "--env", "PointMazeRight-v0", "--episodes", "1",
+                    "--policy", str(run / "seed_0" / "transfer" / "policy.pt")]) == 0
+    assert last_json(capsys.readouterr().out)["length"] == 100
 
 
 def test_a_diverged_run_is_a_training_failure_not_an_input_error(monkeypatch, capsys):
