@@ -100,7 +100,6 @@ def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_
                       replay_buffer=p.replay_buffer(), extra_eval_rewards={"learned": reward},
                       checkpoint_meta={**p.checkpoint_meta(seed), "reward_artifact": str(reward_path),
                                        "absorbing": absorbing})
-    trainer.absorbing = absorbing
     return trainer
 
 
@@ -140,7 +139,7 @@ def run_transfer(cfg: Mapping) -> dict:
         # the transferred policy as an artifact (airl-torchrl evaluate --policy ...)
         save_policy(seed_dir / "transfer" / "policy.pt", trainer.agent, target, trainer.eval_env,
                     seed=seed, eval_return=final["return"], env_steps=trainer.env_steps,
-                    command=command_line(), absorbing=trainer.absorbing,
+                    command=command_line(), absorbing=trainer.checkpoint_meta["absorbing"],
                     reward_artifact=str(reward_path))
         row.update({"transfer_return": final["return"], "transfer_return_learned": final["return_learned"],
                     "env_steps": trainer.env_steps, "transfer_seconds": time.perf_counter() - t0})
