@@ -51,6 +51,9 @@ class DiscriminatorConfig:
     # stop training D after this many updates (None: train it throughout): the generator then
     # optimises a fixed r_psi, e.g. while its entropy target is annealed (docs/results_ch3.md)
     max_updates: int | None = None
+    # torch.compile D's loss forward + backward (needs the closed-form gradient penalty: tanh or
+    # ReLU networks); docs/performance.md
+    compile: bool = False
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -122,12 +125,26 @@ class DiscriminatorUpdate:
     """One discriminator step on a fresh expert batch and a fresh policy batch."""
 
     def __init__(self, loss, optimizer, expert_buffer, policy_buffer, batch_size: int,
-                 policy_window: int | None = None, max_updates: int | None = None):
+                 policy_window: int | None = None, max_updates: int | None = None,
+                 compile: bool = False):
         self.loss, self.optimizer = loss, optimizer
         self.expert_buffer, self.policy_buffer = expert_buffer, policy_buffer
         self.batch_size, self.policy_window = batch_size, policy_window
         self.max_updates = max_updates
         self.updates = 0
+        self._forward_backward = self._forward_backward_eager
+        if compile:
+            if loss.gp_weight > 0 and not loss.closed_form_gp:
+                raise ValueError("discriminator.compile needs the closed-form gradient penalty "
+                                 "(tanh or relu networks): torch.compile cannot trace the double "
+                                 f"backward of {type(loss.discriminator).__name__}'s penalty")
+            # fresh batches of one size: one graph, no recompiles
+            self._forward_backward = torch.compile(self._forward_backward_eager, dynamic=False)
+
+    def _forward_backward_eager(self, batch: TensorDict) -> TensorDict:
+        out = self.loss(batch)
+        (out["loss_discriminator"] + out["loss_gradient_penalty"]).backward()
+        return out.detach()
 
     @property
     def steps_taken(self) -> int:
@@ -153,17 +170,16 @@ class DiscriminatorUpdate:
         idx = self.policy_indices()
         batch = TensorDict({"expert": self.expert_buffer.sample(self.batch_size),
                             "policy": self.policy_buffer.storage[idx]}, [])
-        out = self.loss(batch)
         name, step = type(self.loss).__name__, self.updates
         self.optimizer.zero_grad(set_to_none=True)
-        (out["loss_discriminator"] + out["loss_gradient_penalty"]).backward()
+        out = self._forward_backward(batch)
         params = optimizer_params(self.optimizer)
         check_all_finite({key: out[key] for key in ("loss_discriminator", "loss_gradient_penalty")}
                          | {"gradient norm of discriminator": grad_norm(params)}, name, step)
         self.optimizer.step()
         check_finite("parameter of discriminator", norm_of(params), name, step, state_is_good=False)
         self.updates += 1
-        return out.detach()
+        return out
 
 
 def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer:
@@ -210,7 +226,7 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     replay_buffer.append_transform(LearnedReward(loss.reward))
     expert_buffer = expert.replay_buffer(dcfg.batch_size, device=device)
     disc_update = DiscriminatorUpdate(loss, disc_opt, expert_buffer, replay_buffer, dcfg.batch_size,
-                                      dcfg.policy_window, dcfg.max_updates)
+                                      dcfg.policy_window, dcfg.max_updates, dcfg.compile)
     phases = [("discriminator", disc_update),
               ("agent", lambda: agent.update(replay_buffer.sample()))]
     reward_meta = {"env_id": p.env_id, "method": dcfg.method, "absorbing": absorbing,

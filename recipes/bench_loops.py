@@ -12,7 +12,8 @@ Loops, each one gradient update per env step after a random warm-up, batch 256, 
 Settings of our loops (``--settings``): ``plain`` (TorchRL Collector, eager update, for-loop
 Adam, TorchRL SACLoss), each speed lever alone (``direct``, ``fused``, ``compile``, ``bf16``,
 ``sac_loss``), ``fast`` (the levers that keep the plain path's transitions and updates: direct +
-fused + FastSACLoss) and ``fast_bf16`` / ``fast_compile``. Each (loop, setting) is built once,
+fused + FastSACLoss) and ``fast_bf16`` / ``fast_compile`` / ``fast_dcompile`` (the
+discriminator's update compiled). Each (loop, setting) is built once,
 warmed up (random steps, then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
 ``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
@@ -36,11 +37,13 @@ LEVERS = {
     "compile": {"agent.compile": True},
     "bf16": {"agent.bf16": True},
     "sac_loss": {"agent.sac_loss": "fast"},  # FastSACLoss (SAC-generator loops only)
+    "dcompile": {"discriminator.compile": True},  # compiled D update (AIRL / DAC loops only)
 }
 # the levers that keep the plain path's transitions and updates, then bf16 / compile on top
 LEVERS["fast"] = {**LEVERS["direct"], **LEVERS["fused"], **LEVERS["sac_loss"]}
 LEVERS["fast_bf16"] = {**LEVERS["fast"], **LEVERS["bf16"]}
 LEVERS["fast_compile"] = {**LEVERS["fast"], **LEVERS["compile"]}
+LEVERS["fast_dcompile"] = {**LEVERS["fast"], **LEVERS["dcompile"]}
 LOOPS = ("sac", "airl", "dac_td3", "sb3_sac")
 
 
@@ -59,7 +62,8 @@ def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int)
                                           "agent.lr=3e-4", "agent.actor_every=1"]
     else:
         name, extra = "dac", ["trainer.schedule=step", "demos.n_trajectories=10"]
-    lever = [f"{k}={str(v).lower()}" for k, v in LEVERS[setting].items()]
+    lever = [f"{k}={str(v).lower()}" for k, v in LEVERS[setting].items()
+             if loop != "sac" or not k.startswith("discriminator.")]  # SAC has no D
     return name, common + extra + lever
 
 

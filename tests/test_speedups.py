@@ -304,3 +304,122 @@ def test_airl_loss_with_the_closed_form_log_pi_gives_the_same_losses():
         outs.append(loss(batch.clone()))
     for k in ("loss_discriminator", "loss_gradient_penalty", "d_expert", "d_policy"):
         assert torch.allclose(outs[0][k], outs[1][k], atol=1e-4, rtol=1e-4), k
+
+
+def _disc_batch(obs_dim=3, act_dim=2, n=16, absorbing=False, seed=0):
+    from tensordict import TensorDict
+
+    torch.manual_seed(seed)
+    def half():
+        obs = torch.randn(n, obs_dim)
+        if absorbing:  # a few absorbing states (zeros, indicator 1) on both sides
+            obs[:3] = 0.0
+            obs[:3, -1] = 1.0
+        return TensorDict({"observation": obs, "action": torch.rand(n, act_dim) * 2 - 1,
+                           ("next", "observation"): torch.randn(n, obs_dim),
+                           ("next", "terminated"): torch.rand(n, 1) < 0.3}, [n])
+    return TensorDict({"expert": half(), "policy": half()}, [])
+
+
+def _penalty_and_grads(loss, batch, seed=4):
+    torch.manual_seed(seed)  # the penalty's interpolation weights
+    gp = loss(batch.clone())["loss_gradient_penalty"]
+    params = list(loss.discriminator.parameters())
+    grads = torch.autograd.grad(gp, params, allow_unused=True)  # output biases do not enter it
+    return gp, [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads)]
+
+
+@pytest.mark.parametrize("kind", ["airl_state", "airl_state_action", "airl_normalised_absorbing",
+                                  "airl_relu", "dac"])
+def test_closed_form_gradient_penalty_is_autograds(kind, fast_actor):
+    """The written-out input gradient of f (or of DAC's MLP) gives autograd's double-backward
+    penalty and the same gradients of the penalty with respect to every D parameter."""
+    from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
+    from airl_torchrl.objectives import AIRLLoss, DACLoss
+
+    torch.manual_seed(0)
+    absorbing = kind == "airl_normalised_absorbing"
+    if kind == "dac":
+        disc = DACDiscriminator(3, 1, hidden=(8, 8))
+        make = lambda cf: DACLoss(disc, gp_weight=10.0, closed_form_gp=cf)  # noqa: E731
+    else:
+        disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8, 8), absorbing=absorbing,
+                                 reward_input="state_action" if kind == "airl_state_action" else "state",
+                                 activation="relu" if kind == "airl_relu" else "tanh",
+                                 normalize_obs=absorbing)
+        if absorbing:
+            disc.set_obs_normalization(torch.tensor([0.1, -0.2, 0.0]), torch.tensor([0.5, 2.0, 1.0]))
+        make = lambda cf: AIRLLoss(disc, fast_actor.policy_eval, gp_weight=10.0, action_low=-2.0,  # noqa: E731
+                                   action_high=2.0, policy_log_prob=fast_actor.loss.log_prob,
+                                   closed_form_gp=cf)
+    closed, autograd = make(True), make(False)
+    assert closed.closed_form_gp and not autograd.closed_form_gp
+    batch = _disc_batch(3, 1, absorbing=absorbing)
+    gp_c, grads_c = _penalty_and_grads(closed, batch)
+    gp_a, grads_a = _penalty_and_grads(autograd, batch)
+    assert gp_a > 0.1  # a penalty far from 0: the comparison means something
+    assert torch.allclose(gp_c, gp_a, rtol=1e-5, atol=1e-6), (gp_c, gp_a)
+    for gc, ga in zip(grads_c, grads_a):
+        assert torch.allclose(gc, ga, rtol=1e-4, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def fast_actor():
+    return _agent_and_batch(sac_loss="fast")[0]
+
+
+def test_discriminator_without_closed_form_falls_back_and_refuses_to_compile(fast_actor):
+    """An ELU D has no written-out input gradient: the penalty takes autograd's double backward,
+    and compiling its update is refused with a clear error (torch.compile cannot trace it)."""
+    from airl_torchrl.imitation import DiscriminatorUpdate
+    from airl_torchrl.modules import AIRLDiscriminator
+    from airl_torchrl.objectives import AIRLLoss
+
+    disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8,), activation="elu")
+    loss = AIRLLoss(disc, fast_actor.policy_eval, action_low=-2.0, action_high=2.0)
+    assert not loss.closed_form_gp
+    assert loss(_disc_batch(3, 1))["loss_gradient_penalty"] > 0
+    opt = torch.optim.Adam(disc.parameters())
+    with pytest.raises(ValueError, match="closed-form gradient penalty"):
+        DiscriminatorUpdate(loss, opt, None, None, 16, compile=True)
+    DiscriminatorUpdate(AIRLLoss(disc, fast_actor.policy_eval, gp_weight=0.0), opt, None, None, 16,
+                        compile=True)  # without a penalty there is nothing to refuse
+
+
+def test_compiled_discriminator_update_gives_the_eager_losses_and_parameters(eager_rng, fast_actor):
+    from tensordict import TensorDict
+
+    from airl_torchrl.imitation import DiscriminatorUpdate
+    from airl_torchrl.modules import AIRLDiscriminator
+    from airl_torchrl.objectives import AIRLLoss
+
+    class Batches:  # expert and policy halves in a fixed order, for both runs
+        def __init__(self, side):
+            self.side, self.i = side, 0
+            self.storage = self
+        def sample(self, n):
+            self.i += 1
+            return _disc_batch(3, 1, n, seed=self.i)[self.side]
+        def __getitem__(self, idx):
+            return self.sample(len(idx))
+        def __len__(self):
+            return 1000
+
+    runs = []
+    for compile in (False, True):
+        torch.manual_seed(0)
+        disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8, 8))
+        loss = AIRLLoss(disc, fast_actor.policy_eval, action_low=-2.0, action_high=2.0,
+                        policy_log_prob=fast_actor.loss.log_prob)
+        update = DiscriminatorUpdate(loss, torch.optim.Adam(disc.parameters(), lr=1e-2), Batches("expert"),
+                                     Batches("policy"), 16, compile=compile)
+        p0 = torch.cat([p.detach().reshape(-1) for p in disc.parameters()])
+        torch.manual_seed(5)
+        outs = [update() for _ in range(3)]
+        runs.append((outs, torch.cat([p.detach().reshape(-1) for p in disc.parameters()]) - p0))
+    (eager, d_eager), (compiled, d_compiled) = runs
+    for a, b in zip(eager, compiled):
+        assert isinstance(b, TensorDict)
+        for k in ("loss_discriminator", "loss_gradient_penalty", "d_expert", "d_policy"):
+            assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-5), (k, a[k], b[k])
+    assert d_eager.norm() > 0 and (d_compiled - d_eager).norm() <= 1e-3 * d_eager.norm()

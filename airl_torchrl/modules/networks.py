@@ -25,6 +25,39 @@ def make_mlp(in_features: int | None, out_features: int, hidden: Sequence[int],
                activation_class=ACTIVATIONS[activation], device=device)
 
 
+def has_closed_form_input_grad(mlp: nn.Module) -> bool:
+    """Whether :func:`mlp_with_input_grad` handles ``mlp``: Linear layers with Tanh or ReLU
+    between them and one output."""
+    layers = list(mlp) if isinstance(mlp, nn.Sequential) else []
+    return (bool(layers) and isinstance(layers[-1], nn.Linear) and layers[-1].out_features == 1
+            and all(isinstance(m, (nn.Linear, nn.Tanh, nn.ReLU)) for m in layers))
+
+
+def mlp_with_input_grad(mlp: nn.Sequential, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``y = mlp(x)`` (shape ``batch + (1,)``) and ``dy/dx`` (shape of ``x``) per sample, with the
+    chain rule written out: dy/dx = W_1^T (sigma'_1 * W_2^T (... sigma'_L * w_out)). Both are
+    ordinary differentiable functions of the weights, so a gradient penalty built on ``dy/dx``
+    needs one backward, not a double backward (which torch.compile cannot trace)."""
+    linears, slopes, h = [], [], x
+    for layer in mlp:
+        if isinstance(layer, nn.Linear):
+            linears.append(layer)
+            h = layer(h)
+        elif isinstance(layer, nn.Tanh):
+            h = torch.tanh(h)
+            slopes.append(1 - h * h)
+        elif isinstance(layer, nn.ReLU):
+            slopes.append((h > 0).to(h.dtype))
+            h = torch.relu(h)
+        else:
+            raise TypeError(f"no closed-form input gradient for {type(layer).__name__} "
+                            "(has_closed_form_input_grad says which MLPs are handled)")
+    grad = linears[-1].weight.expand(*x.shape[:-1], -1)  # d y / d (last hidden layer)
+    for layer, slope in zip(reversed(linears[:-1]), reversed(slopes)):
+        grad = (grad * slope) @ layer.weight
+    return h, grad
+
+
 def _features(spec: TensorSpec) -> int:
     return int(spec.shape[-1])
 

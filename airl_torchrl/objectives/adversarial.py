@@ -14,7 +14,9 @@ x_hat = alpha x_E + (1 - alpha) x_pi, alpha ~ U(0, 1) per sample,
     L_gp = lambda * E[(||grad_x_hat score(x_hat)||_2 - 1)^2],
 where score is the trainable part of the logit (DAC: the MLP; AIRL: f), and the gradient is
 taken in the discriminator's normalised input coordinates when it normalises
-(``input_scales``).
+(``input_scales``). For tanh / ReLU MLPs the gradient is written out
+(``score_and_input_grads``: same value, one backward instead of a double backward, which
+``torch.compile`` cannot trace); ``closed_form_gp=False`` uses autograd's double backward.
 """
 from __future__ import annotations
 
@@ -49,12 +51,17 @@ class AdversarialLoss(LossModule):
     out_keys = ["loss_discriminator", "loss_gradient_penalty", "accuracy_expert",
                 "accuracy_policy", "d_expert", "d_policy"]
 
-    def __init__(self, discriminator: nn.Module, *, gp_weight: float = 10.0):
+    def __init__(self, discriminator: nn.Module, *, gp_weight: float = 10.0,
+                 closed_form_gp: bool = True):
         super().__init__()
         if gp_weight < 0:
             raise ValueError(f"gp_weight must be >= 0, got {gp_weight}")
         self.discriminator = discriminator
         self.gp_weight = float(gp_weight)
+        # the penalty's input gradient written out where the discriminator can (tanh / ReLU
+        # MLPs): the same value without a double backward, so the update can be compiled
+        self.closed_form_gp = bool(closed_form_gp) and getattr(
+            discriminator, "closed_form_input_grads", False)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -82,16 +89,20 @@ class AdversarialLoss(LossModule):
     def gradient_penalty(self, inputs_e, inputs_p, term_e, term_p) -> torch.Tensor:
         alpha = torch.rand(inputs_e[0].shape[0], 1, device=inputs_e[0].device)
         terminated = torch.where(alpha > 0.5, term_e, term_p)  # flags of the nearer end
-        create_graph = torch.is_grad_enabled()  # also usable for diagnostics under no_grad
-        with torch.enable_grad():
-            mix = [(alpha * xe + (1 - alpha) * xp).detach().requires_grad_(True)
-                   for xe, xp in zip(inputs_e, inputs_p)]
-            score = self.discriminator.score(*mix, terminated)
-            grads = torch.autograd.grad(score.sum(), mix, create_graph=create_graph,
-                                        allow_unused=True)
-        # in the discriminator's normalised coordinates, where it has them (chain rule)
-        input_scales = getattr(self.discriminator, "input_scales", None)
-        scales = input_scales(*mix) if input_scales is not None else (1.0,) * len(grads)
+        mix = [(alpha * xe + (1 - alpha) * xp).detach() for xe, xp in zip(inputs_e, inputs_p)]
+        if self.closed_form_gp:  # already in the discriminator's normalised coordinates
+            grads = self.discriminator.score_and_input_grads(*mix, terminated)[1]
+            scales = (1.0,) * len(grads)
+        else:
+            create_graph = torch.is_grad_enabled()  # also usable for diagnostics under no_grad
+            with torch.enable_grad():
+                mix = [x.requires_grad_(True) for x in mix]
+                score = self.discriminator.score(*mix, terminated)
+                grads = torch.autograd.grad(score.sum(), mix, create_graph=create_graph,
+                                            allow_unused=True)
+            # in the discriminator's normalised coordinates, where it has them (chain rule)
+            input_scales = getattr(self.discriminator, "input_scales", None)
+            scales = input_scales(*mix) if input_scales is not None else (1.0,) * len(grads)
         # inputs the score does not use (the action of a state-only r_psi) have zero gradient
         norm = torch.sqrt(sum((g * s).pow(2).sum(-1) for g, s in zip(grads, scales)
                               if g is not None) + 1e-12)

@@ -36,8 +36,9 @@ class AIRLLoss(AdversarialLoss):
                  generator_reward: str = "reward_net", gp_weight: float = 10.0,
                  action_low: torch.Tensor | float = -1.0, action_high: torch.Tensor | float = 1.0,
                  action_clamp_eps: float = 1e-4,
-                 policy_log_prob: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None):
-        super().__init__(discriminator, gp_weight=gp_weight)
+                 policy_log_prob: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+                 closed_form_gp: bool = True):
+        super().__init__(discriminator, gp_weight=gp_weight, closed_form_gp=closed_form_gp)
         if generator_reward not in GENERATOR_REWARDS:
             raise ValueError(f"generator_reward must be one of {GENERATOR_REWARDS}, "
                              f"got {generator_reward!r}")

@@ -14,8 +14,9 @@ from airl_torchrl.objectives.adversarial import AdversarialLoss
 
 
 class DACLoss(AdversarialLoss):
-    def __init__(self, discriminator: DACDiscriminator, *, gp_weight: float = 10.0):
-        super().__init__(discriminator, gp_weight=gp_weight)
+    def __init__(self, discriminator: DACDiscriminator, *, gp_weight: float = 10.0,
+                 closed_form_gp: bool = True):
+        super().__init__(discriminator, gp_weight=gp_weight, closed_form_gp=closed_form_gp)
 
     @torch.no_grad()
     def reward(self, transitions: TensorDictBase) -> torch.Tensor:
