@@ -19,6 +19,9 @@ def test_every_loop_and_setting_composes(loop, setting):
     expected = {"plain": {}, **bench_loops.LEVERS}[setting]
     for key, value in expected.items():
         section, field = key.split(".")
+        if loop == "sac" and section == "discriminator":  # SAC has no D: the lever is left out
+            assert section not in cfg
+            continue
         assert cfg[section][field] == value, (key, cfg[section][field])
     if setting == "plain":  # the baseline, whatever the configs' defaults
         assert cfg["trainer"]["collector"] == "torchrl" and cfg["agent"]["sac_loss"] == "torchrl"
