@@ -109,6 +109,8 @@ def _make_env(env_id: str, absorbing: bool, **kwargs):
 
 
 def _evaluate(args) -> int:
+    import torch
+
     from airl_torchrl.agents import load_policy
     from airl_torchrl.evaluation import evaluate
     from airl_torchrl.io import load_checkpoint
@@ -116,7 +118,8 @@ def _evaluate(args) -> int:
     absorbing = args.absorbing or bool(load_checkpoint(args.policy).get("absorbing", False))
     env = _make_env(args.env, absorbing, seed=args.seed)
     policy = load_policy(args.policy, env)
-    print(json.dumps(evaluate(env, policy, args.episodes), indent=2))
+    torch.manual_seed(args.seed)  # --stochastic draws its actions from torch's generator
+    print(json.dumps(evaluate(env, policy, args.episodes, deterministic=not args.stochastic), indent=2))
     return 0
 
 
@@ -234,13 +237,15 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--overwrite", action="store_true")
     d.set_defaults(func=_demos)
 
-    v = sub.add_parser("evaluate", help="evaluate a saved policy with deterministic actions")
+    v = sub.add_parser("evaluate", help="evaluate a saved policy (deterministic actions unless --stochastic)")
     v.add_argument("--env", required=True)
     v.add_argument("--policy", required=True)
     v.add_argument("--episodes", type=int, default=10)
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--absorbing", action="store_true",
                    help="add the absorbing-state indicator (automatic for artifacts that record it)")
+    v.add_argument("--stochastic", action="store_true",
+                   help="sample actions (the policy SAC optimises) instead of taking the mean")
     v.set_defaults(func=_evaluate)
 
     x = sub.add_parser("export-policy", help="write a policy artifact from a trainer checkpoint")

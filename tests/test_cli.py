@@ -123,3 +123,19 @@ def test_a_diverged_run_is_a_training_failure_not_an_input_error(monkeypatch, ca
     assert console(["imitate"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("airl-torchrl: training stopped: ") and "loss_qvalue" in err, err
+
+
+def test_evaluate_samples_actions_with_stochastic_reproducibly(capsys):
+    from airl_torchrl.artifacts import expert_path
+
+    argv = ["evaluate", "--env", "PointMazeLeft-v0", "--episodes", "3",
+            "--policy", str(expert_path("PointMazeLeft-v0"))]
+    runs = []
+    for extra in ([], ["--stochastic"], ["--stochastic"]):
+        assert console(argv + extra) == 0
+        runs.append(last_json(capsys.readouterr().out))
+    mean, sampled, again = runs
+    assert mean["return"] > -7.5 and mean["return_std"] < 0.05  # the shipped expert: -7.39
+    # sampled actions jitter around the goal instead of resting at the mean's fixed point
+    assert sampled["return"] < mean["return"] - 0.5
+    assert sampled == again  # --seed fixes the sampled actions too
