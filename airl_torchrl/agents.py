@@ -56,6 +56,11 @@ class AgentConfig:
     # between generator updates target_entropy_anneal = (begin, end) (None: constant)
     target_entropy_final: float | str | None = None
     target_entropy_anneal: Sequence[int] | None = None
+    # optional linear schedule of the actor's and critics' learning rate: from lr to lr_final
+    # between generator updates lr_anneal = (begin, end) (None: constant; e.g. to quiet the
+    # generator once a frozen learned reward no longer moves)
+    lr_final: float | None = None
+    lr_anneal: Sequence[int] | None = None
     # Every `actor_every` critic updates, one actor update (TD3: 2; thesis' SAC in AIRL: 2)
     actor_every: int = 1
     # TD3 target-policy smoothing and the exploration noise of TD3/DDPG (fractions of max action)
@@ -108,6 +113,16 @@ class AgentConfig:
                                  f"0 <= begin <= end, got {self.target_entropy_anneal!r}")
             if not (self.algorithm == "sac" and self.learn_alpha):
                 raise ValueError("a target-entropy schedule needs SAC with a learned temperature")
+        if (self.lr_final is None) != (self.lr_anneal is None):
+            raise ValueError("lr_final and lr_anneal=(begin, end) go together, "
+                             f"got {self.lr_final!r} and {self.lr_anneal!r}")
+        if self.lr_final is not None:
+            if not self.lr_final > 0:
+                raise ValueError(f"lr_final must be positive, got {self.lr_final}")
+            anneal = tuple(self.lr_anneal)
+            if len(anneal) != 2 or not 0 <= anneal[0] <= anneal[1]:
+                raise ValueError("lr_anneal must be (begin, end) generator updates with "
+                                 f"0 <= begin <= end, got {self.lr_anneal!r}")
         if self.min_alpha is not None and not 0 < self.min_alpha <= self.alpha:
             raise ValueError(f"min_alpha must be in (0, alpha={self.alpha}], got {self.min_alpha}")
         if self.sac_loss not in ("torchrl", "fast"):
@@ -133,7 +148,8 @@ class OffPolicyAgent(nn.Module):
     def __init__(self, loss: LossModule, groups: Sequence[OptimGroup], target_updater: SoftUpdate,
                  policy_explore: nn.Module, policy_eval: nn.Module, target_every: int = 1,
                  config: AgentConfig | None = None, critic_target_augmenter=None,
-                 target_entropy_schedule: tuple[int, int, float, float] | None = None):
+                 target_entropy_schedule: tuple[int, int, float, float] | None = None,
+                 lr_schedule: tuple[int, int, float, float] | None = None):
         super().__init__()
         # called on each batch before the loss: trains its own networks and returns the batch
         # the critic target is computed from (chapter 4's doubly-robust control variate)
@@ -148,6 +164,8 @@ class OffPolicyAgent(nn.Module):
         self.num_updates = 0
         # (begin, end, start value, final value) of a linear target-entropy schedule, or None
         self.target_entropy_schedule = target_entropy_schedule
+        # the same for the learning rate of the actor and critic groups (not the temperature's)
+        self.lr_schedule = lr_schedule
         self.bf16 = bool(config is not None and config.bf16)
         self._device_type = next(loss.parameters()).device.type
         self._forward_backward = self._forward_backward_eager
@@ -173,6 +191,13 @@ class OffPolicyAgent(nn.Module):
             batch, aux = self.critic_target_augmenter(batch)
         if self.target_entropy_schedule is not None:
             self.loss.target_entropy.fill_(self.scheduled_target_entropy())
+        if self.lr_schedule is not None:
+            # set every update: a resumed run's optimizers carry the lr they were saved with
+            lr = self.scheduled_lr()
+            for g in self.groups:
+                if g.name in ("actor", "critic"):
+                    for group in g.optimizer.param_groups:
+                        group["lr"] = lr
         due = [g for g in self.groups if self.num_updates % g.every == 0]
         keys = tuple(k for g in due for k in g.loss_keys)
         for g in self.groups:
@@ -193,9 +218,11 @@ class OffPolicyAgent(nn.Module):
 
     def scheduled_target_entropy(self) -> float:
         """The target entropy of the schedule at the current update (linear from begin to end)."""
-        begin, end, start, final = self.target_entropy_schedule
-        frac = 1.0 if self.num_updates >= end else max(self.num_updates - begin, 0) / max(end - begin, 1)
-        return start + (final - start) * frac
+        return linear_schedule(self.num_updates, *self.target_entropy_schedule)
+
+    def scheduled_lr(self) -> float:
+        """The actor's and critics' learning rate of the schedule at the current update."""
+        return linear_schedule(self.num_updates, *self.lr_schedule)
 
     @torch.no_grad()
     def critic_estimate(self, td: TensorDictBase) -> torch.Tensor:
@@ -227,6 +254,12 @@ class OffPolicyAgent(nn.Module):
         self.num_updates = int(state["num_updates"])
         if self.critic_target_augmenter is not None:
             self.critic_target_augmenter.load_state_dict(state["critic_target_augmenter"])
+
+
+def linear_schedule(step: int, begin: int, end: int, start: float, final: float) -> float:
+    """``start`` until ``begin``, linear to ``final`` at ``end``, then held."""
+    frac = 1.0 if step >= end else max(step - begin, 0) / max(end - begin, 1)
+    return start + (final - start) * frac
 
 
 def set_fused(optimizer: torch.optim.Optimizer, fused: bool) -> None:
@@ -331,8 +364,13 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
         final = -float(act_spec.shape[-1]) if final == "auto" else float(final)
         begin, end = (int(u) for u in cfg.target_entropy_anneal)
         schedule = (begin, end, float(loss.target_entropy), final)
+    lr_schedule = None
+    if cfg.lr_final is not None:
+        begin, end = (int(u) for u in cfg.lr_anneal)
+        lr_schedule = (begin, end, float(cfg.lr), float(cfg.lr_final))
     return OffPolicyAgent(loss, groups, updater, policy_explore, actor, target_every, cfg,
-                          critic_target_augmenter=augmenter, target_entropy_schedule=schedule)
+                          critic_target_augmenter=augmenter, target_entropy_schedule=schedule,
+                          lr_schedule=lr_schedule)
 
 
 def agent_config_from_dict(d: dict) -> AgentConfig:

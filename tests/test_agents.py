@@ -140,8 +140,45 @@ def test_target_entropy_schedule(env, sac_loss):
     assert float(low.loss.log_alpha) < math.log(0.2) - 1.0
 
 
+@pytest.mark.parametrize("sac_loss", ["torchrl", "fast"])
+def test_lr_schedule(env, sac_loss):
+    # lr 1e-3 until update 2, linear to 1e-4 at update 5, then held, on the actor and critic
+    # optimizers; the temperature's lr stays; Adam's first steps move each weight by ~lr
+    cfg = AgentConfig(algorithm="sac", lr=1e-3, alpha_lr=3e-4, lr_final=1e-4, lr_anneal=(2, 5),
+                      sac_loss=sac_loss, **SMALL)
+    agent = make_agent(env, cfg)
+    groups = {g.name: g.optimizer for g in agent.groups}
+    b = random_batch(env)
+    seen = []
+    for _ in range(7):
+        agent.update(b)
+        seen.append((groups["actor"].param_groups[0]["lr"], groups["critic"].param_groups[0]["lr"]))
+    expected = [1e-3, 1e-3, 1e-3, 7e-4, 4e-4, 1e-4, 1e-4]
+    assert [a for a, _ in seen] == pytest.approx(expected)
+    assert [c for _, c in seen] == pytest.approx(expected)
+    assert groups["alpha"].param_groups[0]["lr"] == pytest.approx(3e-4)
+    # the step size follows: after the schedule a critic step is ~10x smaller than at the start
+    def critic_weights(a):
+        opt = next(g.optimizer for g in a.groups if g.name == "critic")
+        return torch.cat([p.detach().flatten().clone() for p in opt.param_groups[0]["params"]])
+    fresh = make_agent(env, cfg)
+    w0 = critic_weights(fresh); fresh.update(b); first_step = critic_weights(fresh) - w0
+    w0 = critic_weights(agent); agent.update(b); late_step = critic_weights(agent) - w0
+    assert 0.05 < float(late_step.abs().max() / first_step.abs().max()) < 0.2
+    # a resumed agent's optimizers come back with the saved lr; the schedule overrides it
+    resumed = make_agent(env, AgentConfig(**{**cfg.__dict__, "lr_final": 5e-4, "lr_anneal": (0, 0)}))
+    resumed.load_state_dict_full(agent.state_dict_full())
+    resumed.update(b)
+    rg = {g.name: g.optimizer for g in resumed.groups}
+    assert rg["actor"].param_groups[0]["lr"] == pytest.approx(5e-4)
+
+
 @pytest.mark.parametrize("bad, match", [
     (dict(algorithm="ppo"), "unknown algorithm"),
+    (dict(lr_final=1e-4), "go together"),
+    (dict(lr_anneal=(0, 10)), "go together"),
+    (dict(lr_final=0.0, lr_anneal=(0, 10)), "lr_final must be positive"),
+    (dict(lr_final=1e-4, lr_anneal=(10, 5)), "begin <= end"),
     (dict(target_entropy_final=-2.0), "go together"),
     (dict(target_entropy_anneal=(0, 10)), "go together"),
     (dict(target_entropy_final="low", target_entropy_anneal=(0, 10)), "target_entropy_final"),

@@ -22,6 +22,8 @@ agent:
   min_alpha: null         # a floor for the learned temperature
   target_entropy_final: null   # with target_entropy_anneal=[begin, end] generator updates: a
   target_entropy_anneal: null  # linear schedule from target_entropy to this (auto = -|A|)
+  lr_final: null          # with lr_anneal=[begin, end] generator updates: a linear schedule of
+  lr_anneal: null         # the actor's and critics' lr from lr to this
   actor_every: 2
   loss_function: l2
   actor: gaussian          # gaussian | mcp (chapter 5: k Gaussian primitives, gating)
