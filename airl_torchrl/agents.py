@@ -87,6 +87,17 @@ class AgentConfig:
     # a hand-written forward; Gaussian actor only, the MCP actor always uses SACLoss)
     sac_loss: str = "torchrl"
 
+    def _check_schedule(self, final_name: str, anneal_name: str) -> bool:
+        """Check a (final value, anneal=(begin, end)) pair of options; True when it is set."""
+        final, anneal = getattr(self, final_name), getattr(self, anneal_name)
+        if (final is None) != (anneal is None):
+            raise ValueError(f"{final_name} and {anneal_name}=(begin, end) go together, "
+                             f"got {final!r} and {anneal!r}")
+        if anneal is not None and (len(tuple(anneal)) != 2 or not 0 <= anneal[0] <= anneal[1]):
+            raise ValueError(f"{anneal_name} must be (begin, end) generator updates with "
+                             f"0 <= begin <= end, got {anneal!r}")
+        return final is not None
+
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
             raise ValueError(f"unknown algorithm {self.algorithm!r}; choose from {ALGORITHMS}")
@@ -99,30 +110,15 @@ class AgentConfig:
             raise ValueError(f"actor_every must be >= 1, got {self.actor_every}")
         if self.target_entropy != "auto" and not isinstance(self.target_entropy, (int, float)):
             raise ValueError(f"target_entropy must be 'auto' or a number, got {self.target_entropy!r}")
-        if (self.target_entropy_final is None) != (self.target_entropy_anneal is None):
-            raise ValueError("target_entropy_final and target_entropy_anneal=(begin, end) go together, "
-                             f"got {self.target_entropy_final!r} and {self.target_entropy_anneal!r}")
-        if self.target_entropy_final is not None:
+        if self._check_schedule("target_entropy_final", "target_entropy_anneal"):
             if self.target_entropy_final != "auto" and not isinstance(self.target_entropy_final,
                                                                      (int, float)):
                 raise ValueError("target_entropy_final must be 'auto' or a number, "
                                  f"got {self.target_entropy_final!r}")
-            anneal = tuple(self.target_entropy_anneal)
-            if len(anneal) != 2 or not 0 <= anneal[0] <= anneal[1]:
-                raise ValueError("target_entropy_anneal must be (begin, end) generator updates with "
-                                 f"0 <= begin <= end, got {self.target_entropy_anneal!r}")
             if not (self.algorithm == "sac" and self.learn_alpha):
                 raise ValueError("a target-entropy schedule needs SAC with a learned temperature")
-        if (self.lr_final is None) != (self.lr_anneal is None):
-            raise ValueError("lr_final and lr_anneal=(begin, end) go together, "
-                             f"got {self.lr_final!r} and {self.lr_anneal!r}")
-        if self.lr_final is not None:
-            if not self.lr_final > 0:
-                raise ValueError(f"lr_final must be positive, got {self.lr_final}")
-            anneal = tuple(self.lr_anneal)
-            if len(anneal) != 2 or not 0 <= anneal[0] <= anneal[1]:
-                raise ValueError("lr_anneal must be (begin, end) generator updates with "
-                                 f"0 <= begin <= end, got {self.lr_anneal!r}")
+        if self._check_schedule("lr_final", "lr_anneal") and not self.lr_final > 0:
+            raise ValueError(f"lr_final must be positive, got {self.lr_final}")
         if self.min_alpha is not None and not 0 < self.min_alpha <= self.alpha:
             raise ValueError(f"min_alpha must be in (0, alpha={self.alpha}], got {self.min_alpha}")
         if self.sac_loss not in ("torchrl", "fast"):
