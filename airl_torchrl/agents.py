@@ -18,11 +18,13 @@ from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Los
 
 from airl_torchrl.guard import check_all_finite, check_finite, grad_norm, norm_of, optimizer_params
 from airl_torchrl.modules.networks import (
+    ObsNorm,
     make_deterministic_actor,
     make_gaussian_exploration,
     make_qvalue,
     make_tanh_gaussian_actor,
 )
+from airl_torchrl.transforms.absorbing import has_absorbing_state
 
 ALGORITHMS = ("sac", "td3", "ddpg")
 
@@ -69,6 +71,12 @@ class AgentConfig:
     exploration_noise: float = 0.1
     loss_function: str = "l2"
     obs_key: str = "observation"
+    # fixed normalisation of the actor's and critics' observation input, (s - obs_loc) / obs_scale
+    # (None: raw s; absorbing states pass unchanged). obs_norm="expert": the imitation recipes
+    # set obs_loc / obs_scale to the expert demonstrations' state mean and std
+    obs_norm: str | None = None
+    obs_loc: Sequence[float] | None = None
+    obs_scale: Sequence[float] | None = None
     # chapter 5: SAC's actor as a Multiplicative Compositional Policy ("gaussian" | "mcp")
     actor: str = "gaussian"
     mcp_primitives: int = 8
@@ -121,6 +129,19 @@ class AgentConfig:
             raise ValueError(f"lr_final must be positive, got {self.lr_final}")
         if self.min_alpha is not None and not 0 < self.min_alpha <= self.alpha:
             raise ValueError(f"min_alpha must be in (0, alpha={self.alpha}], got {self.min_alpha}")
+        if self.obs_norm not in (None, "expert"):
+            raise ValueError(f"obs_norm must be None or 'expert', got {self.obs_norm!r}")
+        if (self.obs_loc is None) != (self.obs_scale is None):
+            raise ValueError("obs_loc and obs_scale go together, got "
+                             f"{self.obs_loc!r} and {self.obs_scale!r}")
+        if self.obs_loc is not None:
+            self.obs_loc = tuple(float(v) for v in self.obs_loc)
+            self.obs_scale = tuple(float(v) for v in self.obs_scale)
+            if len(self.obs_loc) != len(self.obs_scale):
+                raise ValueError(f"obs_loc has {len(self.obs_loc)} entries, obs_scale "
+                                 f"{len(self.obs_scale)}")
+            if not all(v > 0 for v in self.obs_scale):
+                raise ValueError(f"obs_scale must be positive, got {self.obs_scale}")
         if self.sac_loss not in ("torchrl", "fast"):
             raise ValueError(f"sac_loss must be 'torchrl' or 'fast', got {self.sac_loss!r}")
         if self.actor not in ("gaussian", "mcp"):
@@ -265,19 +286,37 @@ def set_fused(optimizer: torch.optim.Optimizer, fused: bool) -> None:
 
 
 def _params(tdparams) -> list[nn.Parameter]:
-    return list(tdparams.flatten_keys().values())
+    """The trainable entries (not buffers such as an ObsNorm's loc and scale)."""
+    return [p for p in tdparams.flatten_keys().values() if isinstance(p, nn.Parameter)]
+
+
+def make_obs_norm(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu") -> ObsNorm | None:
+    """The networks' input normalisation of ``cfg`` (None for raw inputs), checked against the
+    env's observation size; absorbing states pass unchanged when ``env`` has the indicator."""
+    if cfg.obs_loc is None:
+        if cfg.obs_norm == "expert":
+            raise ValueError("agent.obs_norm='expert' takes the expert demonstrations' state "
+                             "statistics, which the imitation recipes (AIRL, DAC) fill in; "
+                             "elsewhere give agent.obs_loc and agent.obs_scale")
+        return None
+    n_obs = int(env.observation_spec[cfg.obs_key].shape[-1])
+    if len(cfg.obs_loc) != n_obs:
+        raise ValueError(f"agent.obs_loc/obs_scale have {len(cfg.obs_loc)} entries, the env's "
+                         f"{cfg.obs_key!r} has {n_obs}")
+    return ObsNorm(cfg.obs_loc, cfg.obs_scale, absorbing=has_absorbing_state(env)).to(device)
 
 
 def make_actor(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu") -> nn.Module:
     """SAC's tanh-Gaussian actor, or TD3/DDPG's deterministic actor, sized by ``env``'s specs."""
     obs_spec, act_spec = env.observation_spec[cfg.obs_key], env.action_spec_unbatched.to(device)
-    kw = dict(hidden=cfg.hidden, activation=cfg.activation, obs_key=cfg.obs_key, device=device)
+    kw = dict(hidden=cfg.hidden, activation=cfg.activation, obs_key=cfg.obs_key, device=device,
+              obs_norm=make_obs_norm(env, cfg, device))
     if cfg.algorithm == "sac" and cfg.actor == "mcp":
         from airl_torchrl.modules.mcp import make_mcp_actor
 
         return make_mcp_actor(obs_spec, act_spec, cfg.mcp_primitives, trunk=cfg.hidden,
                               gating=cfg.hidden, composition=cfg.mcp_composition,
-                              obs_key=cfg.obs_key).to(device)
+                              obs_key=cfg.obs_key, obs_norm=kw["obs_norm"]).to(device)
     if cfg.algorithm == "sac":
         return make_tanh_gaussian_actor(obs_spec, act_spec, **kw)
     return make_deterministic_actor(obs_spec, act_spec, **kw)
@@ -287,7 +326,8 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
     """Build SAC, TD3 or DDPG for ``env`` (its specs fix the network sizes)."""
     obs_spec = env.observation_spec[cfg.obs_key]
     act_spec = env.action_spec_unbatched.to(device)
-    kw = dict(hidden=cfg.hidden, activation=cfg.activation, obs_key=cfg.obs_key, device=device)
+    kw = dict(hidden=cfg.hidden, activation=cfg.activation, obs_key=cfg.obs_key, device=device,
+              obs_norm=make_obs_norm(env, cfg, device))
     def adam(params, lr):
         # fused Adam runs on CPU and CUDA in torch >= 2.4; same update as the for-loop Adam
         return torch.optim.Adam(params, lr=lr, fused=cfg.fused_optimizer or None)

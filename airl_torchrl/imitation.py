@@ -194,10 +194,14 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     if dcfg.method == "airl" and cfg["agent"].get("algorithm", "sac") != "sac":
         raise ValueError("off-policy AIRL needs a SAC generator (log pi(a|s) enters D); "
                          f"got agent.algorithm={cfg['agent']['algorithm']!r}")
+    env_id = cfg["env"]["id"]
+    expert = load_expert_data(cfg, env_id, make_env(env_id), absorbing)
+    if cfg["agent"].get("obs_norm") == "expert":  # the agent's inputs normalised like D's
+        loc, scale = expert_state_stats(expert, absorbing)
+        cfg["agent"] = {**cfg["agent"], "obs_loc": loc.tolist(), "obs_scale": scale.tolist()}
     p = build_run_parts(cfg, seed, run_dir,
                         env_transforms=lambda: [AbsorbingState()] if absorbing else [])
     env, agent, device = p.env, p.agent, cfg["env"].get("device", "cpu")
-    expert = load_expert_data(cfg, p.env_id, make_env(p.env_id), absorbing)
     expert.check_env(env)
     obs_dim = env.observation_spec[p.agent_cfg.obs_key].shape[-1]
     act_spec = env.action_spec_unbatched

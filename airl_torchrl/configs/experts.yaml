@@ -23,6 +23,8 @@ agent:
   noise_clip: 0.5
   exploration_noise: 0.1
   loss_function: l2
+  obs_loc: null           # lists: actor and critics read (s - obs_loc) / obs_scale
+  obs_scale: null
   actor: gaussian          # gaussian | mcp (chapter 5: k Gaussian primitives, gating)
   mcp_primitives: 8
   mcp_composition: precision  # precision (MCP paper) | thesis (sigma in place of sigma^2)

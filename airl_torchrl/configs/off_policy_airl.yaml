@@ -26,6 +26,9 @@ agent:
   lr_anneal: null         # the actor's and critics' lr from lr to this
   actor_every: 2
   loss_function: l2
+  obs_norm: null          # expert: actor and critics read (s - mean) / std of the expert's states
+  obs_loc: null           # (or give obs_loc and obs_scale lists); docs/results_ch3.md
+  obs_scale: null
   actor: gaussian          # gaussian | mcp (chapter 5: k Gaussian primitives, gating)
   mcp_primitives: 8
   mcp_composition: precision  # precision (MCP paper) | thesis (sigma in place of sigma^2)

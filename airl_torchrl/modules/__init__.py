@@ -1,5 +1,7 @@
 """Networks and policy modules."""
 from airl_torchrl.modules.networks import (  # noqa: F401
+    ObsNorm,
+    find_obs_norm,
     make_deterministic_actor,
     make_gaussian_exploration,
     make_mlp,

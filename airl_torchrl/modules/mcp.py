@@ -79,10 +79,16 @@ class MCPNet(nn.Module):
 
 def make_mcp_actor(observation_spec: TensorSpec, action_spec: TensorSpec, num_primitives: int = 8,
                    trunk: Sequence[int] = (256, 256), gating: Sequence[int] = (256, 256),
-                   composition: str = "precision", obs_key: str = "observation") -> ProbabilisticActor:
-    """A SAC-compatible actor whose Gaussian is an MCP composition, tanh-squashed."""
+                   composition: str = "precision", obs_key: str = "observation",
+                   obs_norm: nn.Module | None = None) -> ProbabilisticActor:
+    """A SAC-compatible actor whose Gaussian is an MCP composition, tanh-squashed
+    (``obs_norm``: an :class:`~airl_torchrl.modules.networks.ObsNorm` of its input)."""
     net = MCPNet(observation_spec.shape[-1], action_spec.shape[-1], num_primitives, trunk, gating,
                  composition)
+    if obs_norm is not None:
+        from airl_torchrl.modules.networks import NormalizedInput
+
+        net = NormalizedInput(obs_norm, net)
     module = TensorDictModule(net, in_keys=[obs_key], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         module, in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,

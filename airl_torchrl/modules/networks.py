@@ -12,6 +12,8 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, AdditiveGaussianModule, ProbabilisticActor, TanhModule, ValueOperator
 from torchrl.modules.distributions import TanhNormal
 
+from airl_torchrl.transforms.absorbing import absorbing_indicator
+
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU}
 
 
@@ -62,15 +64,63 @@ def _features(spec: TensorSpec) -> int:
     return int(spec.shape[-1])
 
 
+def normalize_obs(obs: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor,
+                  absorbing: bool = False) -> torch.Tensor:
+    """(s - loc) / scale; with ``absorbing`` the absorbing state (0, ..., 0, 1) passes unchanged
+    (-loc / scale would put it far from every real state)."""
+    normed = (obs - loc) / scale
+    if not absorbing:
+        return normed
+    return torch.where(absorbing_indicator(obs), obs, normed)
+
+
+class ObsNorm(nn.Module):
+    """Fixed input normalisation of a network's observation (buffers: saved with the weights).
+    Why: on the mazes positions span 0.6 and the goal region 0.03; raw inputs leave the agent too
+    little resolution there (docs/results_ch3.md, "Normalised agent inputs")."""
+
+    def __init__(self, loc: Sequence[float], scale: Sequence[float], absorbing: bool = False):
+        super().__init__()
+        self.register_buffer("loc", torch.as_tensor(loc, dtype=torch.float32).clone())
+        self.register_buffer("scale", torch.as_tensor(scale, dtype=torch.float32).clone())
+        self.absorbing = absorbing
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return normalize_obs(obs, self.loc, self.scale, self.absorbing)
+
+
+class NormalizedInput(nn.Module):
+    """``net(norm(obs), *rest)``: the observation normalised, other inputs (the action) as given."""
+
+    def __init__(self, norm: ObsNorm, net: nn.Module):
+        super().__init__()
+        self.norm, self.net = norm, net
+
+    def forward(self, obs: torch.Tensor, *rest: torch.Tensor) -> torch.Tensor:
+        return self.net(self.norm(obs), *rest)
+
+
+def _maybe_normalized(net: nn.Module, obs_norm: ObsNorm | None) -> nn.Module:
+    return net if obs_norm is None else NormalizedInput(obs_norm, net)
+
+
+def find_obs_norm(module: nn.Module) -> ObsNorm | None:
+    """The :class:`ObsNorm` of an actor or critic built here (None when it reads raw inputs)."""
+    return next((m for m in module.modules() if isinstance(m, ObsNorm)), None)
+
+
 def make_tanh_gaussian_actor(observation_spec: TensorSpec, action_spec: TensorSpec,
                              hidden: Sequence[int] = (256, 256), activation: str = "relu",
                              obs_key: str = "observation", scale_lb: float = 1e-4,
-                             device: torch.device | str = "cpu") -> ProbabilisticActor:
+                             device: torch.device | str = "cpu",
+                             obs_norm: ObsNorm | None = None) -> ProbabilisticActor:
     """SAC's actor: a = tanh-squashed N(mu(s), sigma(s)) rescaled to the action bounds.
-    ``log_prob`` of the resulting ``TanhNormal`` includes the tanh correction."""
+    ``log_prob`` of the resulting ``TanhNormal`` includes the tanh correction. ``obs_norm``:
+    the MLP reads the normalised observation."""
     n_act = _features(action_spec)
     net = nn.Sequential(
-        make_mlp(_features(observation_spec), 2 * n_act, hidden, activation, device),
+        _maybe_normalized(make_mlp(_features(observation_spec), 2 * n_act, hidden, activation,
+                                   device), obs_norm),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=scale_lb),
     )
     module = TensorDictModule(net, in_keys=[obs_key], out_keys=["loc", "scale"])
@@ -89,10 +139,12 @@ def make_tanh_gaussian_actor(observation_spec: TensorSpec, action_spec: TensorSp
 def make_deterministic_actor(observation_spec: TensorSpec, action_spec: TensorSpec,
                              hidden: Sequence[int] = (400, 300), activation: str = "relu",
                              obs_key: str = "observation",
-                             device: torch.device | str = "cpu") -> TensorDictSequential:
+                             device: torch.device | str = "cpu",
+                             obs_norm: ObsNorm | None = None) -> TensorDictSequential:
     """TD3/DDPG's actor: a = tanh(net(s)) rescaled to the action bounds."""
-    net = TensorDictModule(make_mlp(_features(observation_spec), _features(action_spec), hidden,
-                                    activation, device),
+    net = TensorDictModule(_maybe_normalized(make_mlp(_features(observation_spec),
+                                                      _features(action_spec), hidden, activation,
+                                                      device), obs_norm),
                            in_keys=[obs_key], out_keys=["param"])
     return TensorDictSequential(
         net, TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec))
@@ -111,10 +163,12 @@ def make_gaussian_exploration(actor: TensorDictSequential, action_spec: TensorSp
 def make_qvalue(observation_spec: TensorSpec, action_spec: TensorSpec,
                 hidden: Sequence[int] = (256, 256), activation: str = "relu",
                 obs_key: str = "observation", out_key: str = "state_action_value",
-                device: torch.device | str = "cpu") -> ValueOperator:
-    """Q(s, a): an MLP on the concatenation [s, a]."""
+                device: torch.device | str = "cpu",
+                obs_norm: ObsNorm | None = None) -> ValueOperator:
+    """Q(s, a): an MLP on the concatenation [s, a] (``obs_norm``: s normalised)."""
     in_features = _features(observation_spec) + _features(action_spec)
-    return ValueOperator(make_mlp(in_features, 1, hidden, activation, device),
+    return ValueOperator(_maybe_normalized(make_mlp(in_features, 1, hidden, activation, device),
+                                           obs_norm),
                          in_keys=[obs_key, "action"], out_keys=[out_key])
 
 

@@ -31,15 +31,27 @@ from torch.nn import functional as F
 from torchrl.objectives import SACLoss, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
+from airl_torchrl.modules.networks import find_obs_norm, normalize_obs
+
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 _ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh, "elu": F.elu, "leaky_relu": F.leaky_relu}
 
 
-def _layers(params: TensorDictBase) -> list[tuple[Tensor, Tensor]]:
-    """(weight, bias) of each Linear layer of an MLP's parameters, in order (leaves come as
-    weight, bias per layer; the construction-time check would catch any other order)."""
+def _layers(params: TensorDictBase, absorbing: bool | None = None):
+    """``(norm, layers)`` of a network's parameters: ``layers`` the (weight, bias) of each Linear
+    layer in order (leaves come as weight, bias per layer; the construction-time check would
+    catch any other order); ``norm`` None, or the (loc, scale, absorbing) of an input
+    :class:`~airl_torchrl.modules.networks.ObsNorm`, whose two buffers come first
+    (``absorbing``: None when the network has no ObsNorm)."""
     leaves = list(params.values(True, True))  # ~3x cheaper than flatten_keys on every call
-    return list(zip(leaves[0::2], leaves[1::2]))
+    if absorbing is None:
+        return None, list(zip(leaves[0::2], leaves[1::2]))
+    loc, scale = (t.reshape(-1, t.shape[-1])[0] for t in leaves[:2])  # stacked critics: equal copies
+    return (loc, scale, absorbing), list(zip(leaves[2::2], leaves[3::2]))
+
+
+def _normalized(obs: Tensor, norm) -> Tensor:
+    return obs if norm is None else normalize_obs(obs, *norm)
 
 
 def _last_layer_fp32(x: Tensor, w: Tensor, b: Tensor, op) -> Tensor:
@@ -102,6 +114,9 @@ class FastSACLoss(SACLoss):
         low, high = action_spec.space.low, action_spec.space.high
         self.register_buffer("_act_loc", ((high + low) / 2).float(), persistent=False)
         self.register_buffer("_act_scale", ((high - low) / 2).float(), persistent=False)
+        # input normalisation of each network: None (raw) or its absorbing flag
+        norms = (find_obs_norm(self.actor_network), find_obs_norm(self.qvalue_network))
+        self._actor_norm, self._critic_norm = (None if n is None else n.absorbing for n in norms)
         with torch.random.fork_rng(devices=[]):  # the check leaves the run's RNG stream alone
             torch.manual_seed(0)
             self._check_matches_modules(action_spec, self.tensor_keys.action)
@@ -119,17 +134,20 @@ class FastSACLoss(SACLoss):
         return super().make_value_estimator(value_type, **hyperparams)
 
     # ------------------------------------------------------------------ functional networks
-    def gaussian(self, obs: Tensor, layers: list[tuple[Tensor, Tensor]] | None = None
-                 ) -> tuple[Tensor, Tensor]:
-        """The pre-tanh Gaussian's (mu, sigma) at s."""
-        out = mlp(obs, layers or _layers(self.actor_network_params), self._act)
+    def actor_net(self):
+        """``(norm, layers)`` of the actor (see :func:`_layers`)."""
+        return _layers(self.actor_network_params, self._actor_norm)
+
+    def gaussian(self, obs: Tensor, net=None) -> tuple[Tensor, Tensor]:
+        """The pre-tanh Gaussian's (mu, sigma) at s (``net``: :meth:`actor_net`, read if None)."""
+        norm, layers = net or self.actor_net()
+        out = mlp(_normalized(obs, norm), layers, self._act)
         loc, raw_scale = out.chunk(2, -1)
         return loc, (F.softplus(raw_scale + self._sp_shift) + self._sp_min).clamp_min(self.scale_lb)
 
-    def policy(self, obs: Tensor, eps: Tensor | None = None,
-               layers: list[tuple[Tensor, Tensor]] | None = None) -> tuple[Tensor, Tensor]:
+    def policy(self, obs: Tensor, eps: Tensor | None = None, net=None) -> tuple[Tensor, Tensor]:
         """a ~ pi(.|s) (reparameterised with ``eps``, drawn when None) and log pi(a|s)."""
-        loc, scale = self.gaussian(obs, layers)
+        loc, scale = self.gaussian(obs, net)
         if eps is None:
             eps = torch.empty_like(loc).normal_()
         z = loc + scale * eps
@@ -154,14 +172,14 @@ class FastSACLoss(SACLoss):
         return (-0.5 * ((z - loc) / scale).pow(2) - scale.log() - _LOG_SQRT_2PI
                 - torch.log1p(-u.pow(2)) - self._act_scale.log()).sum(-1).reshape(batch)
 
-    def q_values(self, obs: Tensor, action: Tensor, params: TensorDictBase | list) -> Tensor:
+    def q_values(self, obs: Tensor, action: Tensor, params: TensorDictBase | tuple) -> Tensor:
         """Q_i(s, a) of every stacked critic: [N, B] (``params``: stacked parameters or their
-        ``_layers``)."""
-        layers = params if isinstance(params, list) else _layers(params)
-        return twin_mlp(torch.cat([obs, action], -1), layers, self._act).squeeze(-1)
+        ``(norm, layers)``)."""
+        norm, layers = params if isinstance(params, tuple) else _layers(params, self._critic_norm)
+        return twin_mlp(torch.cat([_normalized(obs, norm), action], -1), layers, self._act).squeeze(-1)
 
     def _check_matches_modules(self, action_spec, action_key) -> None:
-        n_obs = _layers(self.actor_network_params)[0][0].shape[-1]
+        n_obs = self.actor_net()[1][0][0].shape[-1]
         obs = torch.randn(5, n_obs, device=self._act_loc.device)
         td = TensorDict({self.obs_key: obs}, [5])
         with torch.no_grad(), self.actor_network_params.to_module(self.actor_network):
@@ -195,9 +213,10 @@ class FastSACLoss(SACLoss):
         terminated = nxt.get(self.tensor_keys.terminated).squeeze(-1)
         alpha = self._alpha
         gamma = self.value_estimator.gamma
-        actor, critics = _layers(self.actor_network_params), _layers(self.qvalue_network_params)
+        actor = self.actor_net()
+        critics = _layers(self.qvalue_network_params, self._critic_norm)
         with torch.no_grad():  # same draw order as SACLoss: next state first, then the state
-            next_action, next_log_prob = self.policy(nxt.get(self.obs_key), layers=actor)
+            next_action, next_log_prob = self.policy(nxt.get(self.obs_key), net=actor)
             next_q = self.q_values(nxt.get(self.obs_key), next_action,
                                    self.target_qvalue_network_params)
             next_v = (next_q - alpha * next_log_prob).min(0)[0]
@@ -205,8 +224,9 @@ class FastSACLoss(SACLoss):
         q = self.q_values(obs, action, critics)
         loss_qvalue = distance_loss(q, y.expand_as(q), loss_function=self.loss_function).sum(0).mean()
 
-        new_action, log_prob = self.policy(obs, layers=actor)
-        q_new = self.q_values(obs, new_action, [(w.detach(), b.detach()) for w, b in critics])
+        new_action, log_prob = self.policy(obs, net=actor)
+        q_new = self.q_values(obs, new_action,
+                              (critics[0], [(w.detach(), b.detach()) for w, b in critics[1]]))
         loss_actor = (alpha * log_prob - q_new.min(0)[0]).mean()
         log_prob = log_prob.detach()
         if self.target_entropy is not None:

@@ -18,12 +18,23 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
-from torchrl.envs import Transform
+from torchrl.envs import Compose, Transform
 
 
 def absorbing_indicator(obs: torch.Tensor) -> torch.Tensor:
     """Boolean mask (shape ``obs.shape[:-1] + (1,)``) of absorbing observations."""
     return obs[..., -1:] > 0.5
+
+
+def has_absorbing_state(env) -> bool:
+    """Whether ``env`` (a TransformedEnv, possibly nested) appends the absorbing indicator."""
+    while env is not None:
+        transform = getattr(env, "transform", None)
+        if transform is not None and any(isinstance(t, AbsorbingState) for t in
+                                         (transform if isinstance(transform, Compose) else [transform])):
+            return True
+        env = getattr(env, "base_env", None)
+    return False
 
 
 def _with_indicator(obs: torch.Tensor, value: float | torch.Tensor = 0.0) -> torch.Tensor:
