@@ -121,6 +121,17 @@ def expert_state_stats(expert: Demonstrations, absorbing: bool, min_scale: float
     return loc, scale
 
 
+def expert_obs_norm(agent_cfg: Mapping, expert, absorbing: bool) -> dict:
+    """``agent.obs_norm=expert``: ``agent_cfg`` with obs_loc / obs_scale set to the expert's state
+    mean and std (unless given); otherwise unchanged. ``expert``: the demonstrations, or a
+    function that loads them (called only when needed)."""
+    if agent_cfg.get("obs_norm") != "expert" or agent_cfg.get("obs_loc") is not None:
+        return dict(agent_cfg)
+    loc, scale = expert_state_stats(expert if isinstance(expert, Demonstrations) else expert(),
+                                    absorbing)
+    return {**agent_cfg, "obs_loc": loc.tolist(), "obs_scale": scale.tolist()}
+
+
 class DiscriminatorUpdate:
     """One discriminator step on a fresh expert batch and a fresh policy batch."""
 
@@ -196,9 +207,7 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
                          f"got agent.algorithm={cfg['agent']['algorithm']!r}")
     env_id = cfg["env"]["id"]
     expert = load_expert_data(cfg, env_id, make_env(env_id), absorbing)
-    if cfg["agent"].get("obs_norm") == "expert":  # the agent's inputs normalised like D's
-        loc, scale = expert_state_stats(expert, absorbing)
-        cfg["agent"] = {**cfg["agent"], "obs_loc": loc.tolist(), "obs_scale": scale.tolist()}
+    cfg["agent"] = expert_obs_norm(cfg["agent"], expert, absorbing)
     p = build_run_parts(cfg, seed, run_dir,
                         env_transforms=lambda: [AbsorbingState()] if absorbing else [])
     env, agent, device = p.env, p.agent, cfg["env"].get("device", "cpu")

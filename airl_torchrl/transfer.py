@@ -22,7 +22,7 @@ from airl_torchrl.evaluation import evaluate
 from airl_torchrl.imitation import (
     build_imitation_run,
     check_reward_fits,
-    expert_state_stats,
+    expert_obs_norm,
     load_expert_data,
     load_reward_artifact,
     save_reward_artifact,
@@ -82,14 +82,12 @@ def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_
         start_policy = load_policy(t.get("start_policy") or expert_path(target),
                                    make_env(target, device=device), device=device)
         starts = [RandomStartStates(start_policy, max_steps=int(t.get("random_start_max_steps", 100)))]
-    agent_cfg = {**cfg["agent"], **(t.get("agent") or {})}
-    if agent_cfg.get("obs_norm") == "expert" and agent_cfg.get("obs_loc") is None:
-        # the normalisation of the imitation stage: the states of the demonstrations r_psi was
-        # learned from (the target env has none)
-        source = reward.metadata["env_id"]
-        expert = load_expert_data(cfg, source, make_env(source), absorbing)
-        loc, scale = expert_state_stats(expert, absorbing)
-        agent_cfg.update(obs_loc=loc.tolist(), obs_scale=scale.tolist())
+    # agent.obs_norm=expert: the imitation stage's normalisation, by the states of the
+    # demonstrations r_psi was learned from (the target env has none)
+    source = reward.metadata["env_id"]
+    agent_cfg = expert_obs_norm({**cfg["agent"], **(t.get("agent") or {})},
+                                lambda: load_expert_data(cfg, source, make_env(source), absorbing),
+                                absorbing)
     stage_cfg = {**cfg, "env": {**cfg["env"], "id": target}, "agent": agent_cfg,
                  "trainer": {**cfg["trainer"],
                              **{k: v for k, v in (t.get("trainer") or {}).items() if v is not None}}}
