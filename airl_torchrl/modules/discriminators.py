@@ -22,7 +22,12 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from airl_torchrl.modules.networks import has_closed_form_input_grad, make_mlp, mlp_with_input_grad
+from airl_torchrl.modules.networks import (
+    has_closed_form_input_grad,
+    make_mlp,
+    mlp_with_input_grad,
+    normalize_obs,
+)
 from airl_torchrl.transforms.absorbing import absorbing_indicator
 
 REWARD_INPUTS = ("state", "state_action")
@@ -95,9 +100,8 @@ class AIRLDiscriminator(nn.Module):
     def _norm(self, obs: torch.Tensor) -> torch.Tensor:
         if not self.normalize_obs:
             return obs
-        normed = (obs - self.obs_loc) / self.obs_scale
         # the absorbing state stays (0, ..., 0, 1): -loc/scale would put it far off (Hopper: -25)
-        return torch.where(absorbing_indicator(obs), obs, normed) if self.absorbing else normed
+        return normalize_obs(obs, self.obs_loc, self.obs_scale, self.absorbing)
 
     def input_scales(self, obs, act, next_obs) -> tuple[torch.Tensor | float, ...]:
         """Per-entry scale of each of :meth:`inputs`: d f / d(normalised x) = scale * d f / dx

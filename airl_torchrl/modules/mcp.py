@@ -27,6 +27,8 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import ProbabilisticActor
 from torchrl.modules.distributions import TanhNormal
 
+from airl_torchrl.modules.networks import with_obs_norm
+
 from airl_torchrl.modules.networks import make_mlp
 
 COMPOSITIONS = ("precision", "thesis")
@@ -85,10 +87,7 @@ def make_mcp_actor(observation_spec: TensorSpec, action_spec: TensorSpec, num_pr
     (``obs_norm``: an :class:`~airl_torchrl.modules.networks.ObsNorm` of its input)."""
     net = MCPNet(observation_spec.shape[-1], action_spec.shape[-1], num_primitives, trunk, gating,
                  composition)
-    if obs_norm is not None:
-        from airl_torchrl.modules.networks import NormalizedInput
-
-        net = NormalizedInput(obs_norm, net)
+    net = with_obs_norm(net, obs_norm)
     module = TensorDictModule(net, in_keys=[obs_key], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         module, in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,

@@ -100,7 +100,8 @@ class NormalizedInput(nn.Module):
         return self.net(self.norm(obs), *rest)
 
 
-def _maybe_normalized(net: nn.Module, obs_norm: ObsNorm | None) -> nn.Module:
+def with_obs_norm(net: nn.Module, obs_norm: ObsNorm | None) -> nn.Module:
+    """``net`` reading the normalised observation (``net`` itself when ``obs_norm`` is None)."""
     return net if obs_norm is None else NormalizedInput(obs_norm, net)
 
 
@@ -119,7 +120,7 @@ def make_tanh_gaussian_actor(observation_spec: TensorSpec, action_spec: TensorSp
     the MLP reads the normalised observation."""
     n_act = _features(action_spec)
     net = nn.Sequential(
-        _maybe_normalized(make_mlp(_features(observation_spec), 2 * n_act, hidden, activation,
+        with_obs_norm(make_mlp(_features(observation_spec), 2 * n_act, hidden, activation,
                                    device), obs_norm),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=scale_lb),
     )
@@ -142,7 +143,7 @@ def make_deterministic_actor(observation_spec: TensorSpec, action_spec: TensorSp
                              device: torch.device | str = "cpu",
                              obs_norm: ObsNorm | None = None) -> TensorDictSequential:
     """TD3/DDPG's actor: a = tanh(net(s)) rescaled to the action bounds."""
-    net = TensorDictModule(_maybe_normalized(make_mlp(_features(observation_spec),
+    net = TensorDictModule(with_obs_norm(make_mlp(_features(observation_spec),
                                                       _features(action_spec), hidden, activation,
                                                       device), obs_norm),
                            in_keys=[obs_key], out_keys=["param"])
@@ -167,7 +168,7 @@ def make_qvalue(observation_spec: TensorSpec, action_spec: TensorSpec,
                 obs_norm: ObsNorm | None = None) -> ValueOperator:
     """Q(s, a): an MLP on the concatenation [s, a] (``obs_norm``: s normalised)."""
     in_features = _features(observation_spec) + _features(action_spec)
-    return ValueOperator(_maybe_normalized(make_mlp(in_features, 1, hidden, activation, device),
+    return ValueOperator(with_obs_norm(make_mlp(in_features, 1, hidden, activation, device),
                                            obs_norm),
                          in_keys=[obs_key, "action"], out_keys=[out_key])
 
