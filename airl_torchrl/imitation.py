@@ -25,7 +25,8 @@ from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss, FastSACLoss
 from airl_torchrl.trainer import Trainer, make_replay_buffer
-from airl_torchrl.transforms import AbsorbingState, LearnedReward, wrap_absorbing_demonstrations
+from airl_torchrl.transforms import (AbsorbingState, DemoStartStates, LearnedReward,
+                                     wrap_absorbing_demonstrations)
 from airl_torchrl.transforms.absorbing import absorbing_indicator
 
 METHODS = ("airl", "dac")
@@ -132,6 +133,20 @@ def expert_obs_norm(agent_cfg: Mapping, expert, absorbing: bool) -> dict:
     return {**agent_cfg, "obs_loc": loc.tolist(), "obs_scale": scale.tolist()}
 
 
+def demo_starts(cfg: Mapping, expert: Demonstrations, absorbing: bool, seed: int) -> list:
+    """``demos.start_prob`` > 0: a ``DemoStartStates`` that starts that share of the training
+    episodes from the demonstrations' (real, not absorbing) states; else nothing."""
+    prob = float((cfg.get("demos") or {}).get("start_prob") or 0.0)
+    if not 0.0 <= prob <= 1.0:
+        raise ValueError(f"demos.start_prob must be in [0, 1], got {prob}")
+    if prob == 0.0:
+        return []
+    obs = expert.data["observation"].float()
+    if absorbing:
+        obs = obs[~absorbing_indicator(obs).squeeze(-1)][:, :-1]  # the env's own observation
+    return [DemoStartStates(obs, prob, generator=torch.Generator().manual_seed(seed + 20_000))]
+
+
 class DiscriminatorUpdate:
     """One discriminator step on a fresh expert batch and a fresh policy batch."""
 
@@ -208,8 +223,9 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     env_id = cfg["env"]["id"]
     expert = load_expert_data(cfg, env_id, make_env(env_id), absorbing)
     cfg["agent"] = expert_obs_norm(cfg["agent"], expert, absorbing)
-    p = build_run_parts(cfg, seed, run_dir,
-                        env_transforms=lambda: [AbsorbingState()] if absorbing else [])
+    indicator = lambda: [AbsorbingState()] if absorbing else []  # noqa: E731  (fresh per env)
+    p = build_run_parts(cfg, seed, run_dir, eval_env_transforms=indicator,  # the env's start
+                        env_transforms=lambda: [*demo_starts(cfg, expert, absorbing, seed), *indicator()])
     env, agent, device = p.env, p.agent, cfg["env"].get("device", "cpu")
     expert.check_env(env)
     obs_dim = env.observation_spec[p.agent_cfg.obs_key].shape[-1]

@@ -54,6 +54,7 @@ discriminator:
 demos:
   path: null              # default: the shipped demonstrations of env.id
   n_trajectories: null    # default: all
+  start_prob: 0.0         # share of training episodes started from a demonstration state (docs/chapter3.md)
 trainer:
   total_steps: 1000000
   warmup_steps: 10000

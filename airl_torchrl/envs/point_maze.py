@@ -55,6 +55,14 @@ class PointMazeEnv(MujocoEnv, utils.EzPickle):
         info = {"reward_dist": reward_dist, "reward_ctrl": reward_ctrl}
         return self._get_obs(), reward, False, False, info
 
+    def reset_to_observation(self, obs) -> np.ndarray:
+        """Put the particle at the position ``obs`` holds (velocity as after ``reset``: the
+        observation has none); returns the new observation."""
+        xy = np.asarray(obs, dtype=np.float64)[:2] - self.model.body("particle").pos[:2]
+        qvel = self.init_qvel + self.np_random.uniform(low=-0.01, high=0.01, size=self.model.nv)
+        self.set_state(xy, qvel)
+        return self._get_obs()
+
     def reset_model(self) -> np.ndarray:
         qvel = self.init_qvel + self.np_random.uniform(low=-0.01, high=0.01, size=self.model.nv)
         self.set_state(self.init_qpos, qvel)
