@@ -6,7 +6,9 @@ A standard exploration aid of imitation learning (e.g. Nair et al. 2018, Saliman
 reward is fitted there too, not only where a stuck policy goes. It needs the simulator to
 be set to an observed state (``set_state_from_observation``) and uses nothing but the
 demonstrations' observations. Evaluation envs keep the env's own start. Gymnasium's time limit
-counts from the reset, so an episode keeps its length.
+counts from the reset, so an episode keeps its length. The draws come from ``generator``
+(the recipes seed it from the run's seed); a resumed run draws them afresh, so it is not
+bit-identical to an uninterrupted one.
 """
 from __future__ import annotations
 
