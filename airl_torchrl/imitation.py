@@ -108,13 +108,18 @@ def load_expert_data(cfg: Mapping, env_id: str, base_env, absorbing: bool) -> De
     return Demonstrations(data, meta)
 
 
+def real_observations(expert: Demonstrations, absorbing: bool) -> torch.Tensor:
+    """The demonstrations' observations without the absorbing states' rows (the indicator
+    column, 0 on every row left, stays)."""
+    obs = expert.data["observation"].float()
+    return obs[~absorbing_indicator(obs).squeeze(-1)] if absorbing else obs
+
+
 def expert_state_stats(expert: Demonstrations, absorbing: bool, min_scale: float = 1e-2):
     """Mean and std of the expert's observations (absorbing states excluded; the absorbing
     indicator itself keeps loc 0, scale 1). An entry constant in the expert data keeps scale 1;
     ``min_scale`` bounds how much a nearly constant one is magnified."""
-    obs = expert.data["observation"].float()
-    if absorbing:
-        obs = obs[~absorbing_indicator(obs).squeeze(-1)]
+    obs = real_observations(expert, absorbing)
     loc, std = obs.mean(0), obs.std(0)
     scale = torch.where(std < 1e-6, torch.ones_like(std), std.clamp_min(min_scale))
     if absorbing:
@@ -141,9 +146,9 @@ def demo_starts(cfg: Mapping, expert: Demonstrations, absorbing: bool, seed: int
         raise ValueError(f"demos.start_prob must be in [0, 1], got {prob}")
     if prob == 0.0:
         return []
-    obs = expert.data["observation"].float()
+    obs = real_observations(expert, absorbing)
     if absorbing:
-        obs = obs[~absorbing_indicator(obs).squeeze(-1)][:, :-1]  # the env's own observation
+        obs = obs[:, :-1]  # the env's own observation, without the indicator
     return [DemoStartStates(obs, prob, generator=torch.Generator().manual_seed(seed + 20_000))]
 
 
