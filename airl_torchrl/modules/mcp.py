@@ -27,9 +27,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import ProbabilisticActor
 from torchrl.modules.distributions import TanhNormal
 
-from airl_torchrl.modules.networks import with_obs_norm
-
-from airl_torchrl.modules.networks import make_mlp
+from airl_torchrl.modules.networks import make_mlp, with_obs_norm
 
 COMPOSITIONS = ("precision", "thesis")
 

@@ -121,7 +121,7 @@ def make_tanh_gaussian_actor(observation_spec: TensorSpec, action_spec: TensorSp
     n_act = _features(action_spec)
     net = nn.Sequential(
         with_obs_norm(make_mlp(_features(observation_spec), 2 * n_act, hidden, activation,
-                                   device), obs_norm),
+                               device), obs_norm),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=scale_lb),
     )
     module = TensorDictModule(net, in_keys=[obs_key], out_keys=["loc", "scale"])
@@ -144,8 +144,8 @@ def make_deterministic_actor(observation_spec: TensorSpec, action_spec: TensorSp
                              obs_norm: ObsNorm | None = None) -> TensorDictSequential:
     """TD3/DDPG's actor: a = tanh(net(s)) rescaled to the action bounds."""
     net = TensorDictModule(with_obs_norm(make_mlp(_features(observation_spec),
-                                                      _features(action_spec), hidden, activation,
-                                                      device), obs_norm),
+                                                  _features(action_spec), hidden, activation,
+                                                  device), obs_norm),
                            in_keys=[obs_key], out_keys=["param"])
     return TensorDictSequential(
         net, TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec))
@@ -169,7 +169,7 @@ def make_qvalue(observation_spec: TensorSpec, action_spec: TensorSpec,
     """Q(s, a): an MLP on the concatenation [s, a] (``obs_norm``: s normalised)."""
     in_features = _features(observation_spec) + _features(action_spec)
     return ValueOperator(with_obs_norm(make_mlp(in_features, 1, hidden, activation, device),
-                                           obs_norm),
+                                       obs_norm),
                          in_keys=[obs_key, "action"], out_keys=[out_key])
 
 
