@@ -94,6 +94,15 @@ class AgentConfig:
     # SAC's loss: "torchrl" (SACLoss) or "fast" (FastSACLoss: SACLoss' parameters and losses,
     # a hand-written forward; Gaussian actor only, the MCP actor always uses SACLoss)
     sac_loss: str = "torchrl"
+    # gradients of FastSACLoss: "autograd", or "manual" (derived by hand, no autograd graph;
+    # the same gradients to float rounding, docs/performance.md; other losses keep autograd);
+    # with bf16 the manual path runs the hidden layers in bfloat16 instead of autocasting
+    backward: str = "autograd"
+
+    @property
+    def uses_fast_sac_loss(self) -> bool:
+        """SAC with the Gaussian actor and ``sac_loss='fast'`` (the MCP actor keeps SACLoss)."""
+        return self.algorithm == "sac" and self.sac_loss == "fast" and self.actor == "gaussian"
 
     def _check_schedule(self, final_name: str, anneal_name: str) -> bool:
         """Check a (final value, anneal=(begin, end)) pair of options; True when it is set."""
@@ -144,6 +153,15 @@ class AgentConfig:
                 raise ValueError(f"obs_scale must be positive, got {self.obs_scale}")
         if self.sac_loss not in ("torchrl", "fast"):
             raise ValueError(f"sac_loss must be 'torchrl' or 'fast', got {self.sac_loss!r}")
+        if self.backward not in ("autograd", "manual"):
+            raise ValueError(f"backward must be 'autograd' or 'manual', got {self.backward!r}")
+        if self.backward == "manual" and self.uses_fast_sac_loss:
+            from airl_torchrl.objectives.sac_fast import MANUAL_ACTIVATIONS
+
+            if self.activation not in MANUAL_ACTIVATIONS or self.loss_function != "l2":
+                raise ValueError("backward='manual' derives FastSACLoss' gradients for activation "
+                                 f"in {MANUAL_ACTIVATIONS} and loss_function='l2', got "
+                                 f"{self.activation!r} and {self.loss_function!r}")
         if self.actor not in ("gaussian", "mcp"):
             raise ValueError(f"actor must be 'gaussian' or 'mcp', got {self.actor!r}")
         if self.actor == "mcp":
@@ -185,6 +203,9 @@ class OffPolicyAgent(nn.Module):
         self.lr_schedule = lr_schedule
         self.bf16 = bool(config is not None and config.bf16)
         self._device_type = next(loss.parameters()).device.type
+        # FastSACLoss derives its gradients by hand; every other loss uses autograd
+        self.manual_backward = bool(config is not None and config.backward == "manual"
+                                    and config.uses_fast_sac_loss)
         self._forward_backward = self._forward_backward_eager
         if config is not None and config.compile:
             # a fresh batch each call and static shapes: no recompiles after the first updates
@@ -192,6 +213,8 @@ class OffPolicyAgent(nn.Module):
             self._forward_backward = torch.compile(self._forward_backward_eager, dynamic=False)
 
     def _forward_backward_eager(self, batch: TensorDictBase, keys: tuple[str, ...]) -> TensorDictBase:
+        if self.manual_backward:  # FastSACLoss sets the gradients itself
+            return self.loss.forward_backward(batch, keys, torch.bfloat16 if self.bf16 else torch.float32)
         with torch.autocast(self._device_type, dtype=torch.bfloat16, enabled=self.bf16):
             losses = self.loss(batch)
         sum(losses[k] for k in keys).backward()
@@ -339,7 +362,7 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
                       fixed_alpha=not cfg.learn_alpha, target_entropy=cfg.target_entropy,
                       min_alpha=cfg.min_alpha,
                       action_spec=act_spec, delay_qvalue=True)
-        if cfg.sac_loss == "fast" and cfg.actor == "gaussian":
+        if cfg.uses_fast_sac_loss:
             from airl_torchrl.objectives.sac_fast import FastSACLoss
 
             loss = FastSACLoss(actor, qvalue, activation=cfg.activation, obs_key=cfg.obs_key,

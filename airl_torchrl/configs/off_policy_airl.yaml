@@ -37,6 +37,7 @@ agent:
   bf16: false
   fused_optimizer: true
   sac_loss: fast           # fast (FastSACLoss: SACLoss' losses, hand-written forward, 1.4x) | torchrl
+  backward: autograd       # autograd | manual (FastSACLoss' hand-derived gradients; bf16 with it: bf16 hidden layers)
 discriminator:
   method: airl
   implementation: null    # or 1-4 of section 3.2.3 (a preset that overrides the next two)

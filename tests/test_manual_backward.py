@@ -1,0 +1,138 @@
+"""FastSACLoss.forward_backward (``agent.backward=manual``): the hand-derived gradients are
+autograd's gradients of the same losses, parameter by parameter, on fixed batches."""
+import pytest
+import torch
+
+from airl_torchrl import make_env
+from airl_torchrl.agents import AgentConfig, make_agent
+from airl_torchrl.transforms import AbsorbingState
+from tests.test_speedups import _agent_and_batch, _compare, _run, _with_terminal_steps
+
+KEYS = ("loss_actor", "loss_qvalue", "loss_alpha")
+
+
+def _trainable(loss):
+    return [(k, p) for k, p in loss.named_parameters() if p.requires_grad]
+
+
+def _autograd_and_manual(loss, batch, dtype=torch.float32, keys=KEYS, seed=3):
+    """(losses, grads) of autograd on loss(batch) and of loss.forward_backward, same noise."""
+    params = _trainable(loss)
+    for _, p in params:
+        p.grad = None
+    torch.manual_seed(seed)
+    ref = loss(batch.clone())
+    sum(ref[k] for k in keys).backward()
+    ref_grads = {k: p.grad.clone() for k, p in params if p.grad is not None}
+    for _, p in params:
+        p.grad = None
+    torch.manual_seed(seed)
+    out = loss.forward_backward(batch.clone(), keys, dtype)
+    grads = {k: p.grad for k, p in params if p.grad is not None}
+    return ref.detach(), ref_grads, out, grads
+
+
+def _absorbing_norm_agent_and_batch():
+    """Pendulum with the absorbing indicator and normalised inputs; a few absorbing rows."""
+    torch.manual_seed(0)
+    env = make_env("Pendulum-v1", transforms=[AbsorbingState()])
+    cfg = AgentConfig(hidden=(32, 32), sac_loss="fast", obs_loc=(0.1, -0.2, 0.3, 0.0),
+                      obs_scale=(0.5, 2.0, 4.0, 1.0))
+    agent = make_agent(env, cfg)
+    torch.manual_seed(1)
+    data = env.rollout(64, break_when_any_done=False)
+    absorbing = torch.tensor([0.0, 0.0, 0.0, 1.0])
+    data["observation"][::5] = absorbing
+    data["next", "observation"][::7] = absorbing
+    return agent, data
+
+
+@pytest.mark.parametrize("case", ["relu", "tanh", "normalised_absorbing", "saturated_actions"])
+def test_manual_gradients_are_autograds(case):
+    if case == "normalised_absorbing":
+        agent, batch = _absorbing_norm_agent_and_batch()
+    else:
+        agent, batches = _agent_and_batch(sac_loss="fast",
+                                          activation="tanh" if case == "tanh" else "relu")
+        batch = _with_terminal_steps(batches)[0]
+    loss = agent.loss
+    if case == "saturated_actions":
+        # mu ~ 9: tanh(z) sits on the clamp at the bound for most samples, where only log pi
+        # passes gradient to mu (the action's path, the clamp's mask times 1 - tanh^2 ~ 1e-6,
+        # is below this test's resolution: the regime is checked, not the mask alone)
+        with torch.no_grad():
+            dict(_trainable(loss))["actor_network_params.module.0.module.0.4.bias"][0] = 9.0
+    ref, ref_grads, out, grads = _autograd_and_manual(loss, batch)
+    for k in (*KEYS, "entropy", "alpha"):
+        assert torch.allclose(out[k], ref[k], rtol=1e-5, atol=1e-6), (k, out[k], ref[k])
+    assert grads.keys() == ref_grads.keys() and len(grads) == len(_trainable(loss))
+    for k, g in ref_grads.items():
+        assert g.abs().max() > 0, k
+        err = float((grads[k] - g).norm() / g.norm())
+        assert err < 1e-5, (k, err)
+    if case == "saturated_actions":
+        t = torch.tanh(loss.gaussian(batch["observation"])[0])
+        assert (t.abs() > 1 - 1e-6).float().mean() > 0.5  # most actions sat on the clamp
+
+
+def test_manual_backward_sets_only_the_due_gradients():
+    """TD3-style delayed actor (actor_every=2): a critic-only step leaves the actor's and the
+    temperature's gradients unset, as autograd on loss_qvalue alone does."""
+    agent, batches = _agent_and_batch(sac_loss="fast")
+    loss = agent.loss
+    ref, ref_grads, out, grads = _autograd_and_manual(loss, batches[0], keys=("loss_qvalue",))
+    assert grads.keys() == ref_grads.keys()
+    assert all(k.startswith("qvalue_network_params") for k in grads)
+    assert loss.log_alpha.grad is None
+    for k, g in ref_grads.items():
+        assert float((grads[k] - g).norm() / g.norm()) < 1e-5, k
+
+
+@pytest.mark.parametrize("learn_alpha", [True, False])
+def test_manual_backward_agent_gives_the_autograd_updates(learn_alpha):
+    """Three whole updates (Adam, target update, temperature) through ``agent.backward``."""
+    kw = dict(sac_loss="fast", learn_alpha=learn_alpha, fused_optimizer=False, actor_every=2)
+    autograd_agent, batches = _agent_and_batch(**kw)
+    manual_agent, _ = _agent_and_batch(backward="manual", **kw)
+    assert manual_agent.manual_backward and not autograd_agent.manual_backward
+    batches = _with_terminal_steps(batches)
+    _compare(_run(manual_agent, batches), _run(autograd_agent, batches), 1e-5,
+             keys=("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"), step_rtol=1e-4)
+
+
+def test_manual_backward_in_bf16_stays_within_autocasts_error():
+    """bf16 hidden layers: the gradients move off fp32 by bf16's rounding, no more than bf16
+    autocast of the autograd path moves them (losses: output layers stay fp32)."""
+    agent, batches = _agent_and_batch(sac_loss="fast")
+    loss, batch = agent.loss, _with_terminal_steps(batches)[0]
+    ref, ref_grads, out, grads = _autograd_and_manual(loss, batch, dtype=torch.bfloat16)
+    params = _trainable(loss)
+    for _, p in params:
+        p.grad = None
+    torch.manual_seed(3)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        auto = loss(batch.clone())
+    sum(auto[k] for k in KEYS).backward()
+    auto_err = max(float((p.grad - ref_grads[k]).norm() / ref_grads[k].norm()) for k, p in params)
+    manual_err = max(float((grads[k] - g).norm() / g.norm()) for k, g in ref_grads.items())
+    assert 0 < manual_err < 0.1 and manual_err <= 1.5 * auto_err, (manual_err, auto_err)
+    for k in KEYS:
+        assert torch.allclose(out[k], ref[k], rtol=2e-2, atol=2e-2), (k, out[k], ref[k])
+
+
+def test_manual_backward_options_and_errors():
+    with pytest.raises(ValueError, match="backward must be"):
+        AgentConfig(backward="symbolic")
+    with pytest.raises(ValueError, match="activation in"):
+        AgentConfig(sac_loss="fast", backward="manual", activation="elu")
+    with pytest.raises(ValueError, match="loss_function='l2'"):
+        AgentConfig(sac_loss="fast", backward="manual", loss_function="smooth_l1")
+    # where FastSACLoss is not used (TD3, the MCP actor, SACLoss) autograd runs
+    env = make_env("Pendulum-v1")
+    for kw in (dict(algorithm="td3"), dict(actor="mcp", mcp_primitives=2, sac_loss="fast"),
+               dict(sac_loss="torchrl")):
+        assert not make_agent(env, AgentConfig(hidden=(8, 8), backward="manual", **kw)).manual_backward
+    # the loss itself refuses what it cannot derive
+    agent = make_agent(env, AgentConfig(hidden=(8, 8), sac_loss="fast", activation="elu"))
+    with pytest.raises(ValueError, match="relu or tanh"):
+        agent.loss.forward_backward(_agent_and_batch()[1][0])
