@@ -55,6 +55,9 @@ class DiscriminatorConfig:
     # torch.compile D's loss forward + backward (needs the closed-form gradient penalty: tanh or
     # ReLU networks); docs/performance.md
     compile: bool = False
+    # D's gradients: "autograd" or "manual" (written out, AdversarialLoss.forward_backward: the
+    # same gradients to float rounding; needs the closed-form penalty's Tanh / ReLU MLPs)
+    backward: str = "autograd"
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -74,6 +77,12 @@ class DiscriminatorConfig:
             raise ValueError(f"discriminator.max_updates must be null or a non-negative integer, "
                              f"got {self.max_updates!r}")
         self.hidden = tuple(int(h) for h in self.hidden)
+        if self.backward not in ("autograd", "manual"):
+            raise ValueError(f"discriminator.backward must be 'autograd' or 'manual', "
+                             f"got {self.backward!r}")
+        if self.backward == "manual" and self.compile:
+            raise ValueError("discriminator.backward=manual writes D's gradients out: there is "
+                             "no autograd graph for discriminator.compile to compile")
         if self.normalize_obs and self.method != "airl":
             raise ValueError("discriminator.normalize_obs is implemented for AIRL only")
 
@@ -157,14 +166,20 @@ class DiscriminatorUpdate:
 
     def __init__(self, loss, optimizer, expert_buffer, policy_buffer, batch_size: int,
                  policy_window: int | None = None, max_updates: int | None = None,
-                 compile: bool = False):
+                 compile: bool = False, backward: str = "autograd"):
         self.loss, self.optimizer = loss, optimizer
         self.expert_buffer, self.policy_buffer = expert_buffer, policy_buffer
         self.batch_size, self.policy_window = batch_size, policy_window
         self.max_updates = max_updates
         self.updates = 0
         self._forward_backward = self._forward_backward_eager
-        if compile:
+        if backward == "manual":
+            if loss.gp_weight > 0 and not loss.closed_form_gp:
+                raise ValueError("discriminator.backward=manual needs the closed-form gradient "
+                                 f"penalty (tanh or relu networks); {type(loss.discriminator).__name__}"
+                                 " has none")
+            self._forward_backward = loss.forward_backward
+        elif compile:
             if loss.gp_weight > 0 and not loss.closed_form_gp:
                 raise ValueError("discriminator.compile needs the closed-form gradient penalty "
                                  "(tanh or relu networks): torch.compile cannot trace the double "
@@ -260,7 +275,8 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     replay_buffer.append_transform(LearnedReward(loss.reward))
     expert_buffer = expert.replay_buffer(dcfg.batch_size, device=device)
     disc_update = DiscriminatorUpdate(loss, disc_opt, expert_buffer, replay_buffer, dcfg.batch_size,
-                                      dcfg.policy_window, dcfg.max_updates, dcfg.compile)
+                                      dcfg.policy_window, dcfg.max_updates, dcfg.compile,
+                                      dcfg.backward)
     phases = [("discriminator", disc_update),
               ("agent", lambda: agent.update(replay_buffer.sample()))]
     reward_meta = {"env_id": p.env_id, "method": dcfg.method, "absorbing": absorbing,

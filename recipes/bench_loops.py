@@ -39,6 +39,7 @@ LEVERS = {
     "sac_loss": {"agent.sac_loss": "fast"},  # FastSACLoss (SAC-generator loops only)
     "dcompile": {"discriminator.compile": True},  # compiled D update (AIRL / DAC loops only)
     "manual": {"agent.backward": "manual"},  # FastSACLoss' hand-derived gradients (SAC generators)
+    "dmanual": {"discriminator.backward": "manual"},  # D's hand-derived gradients (AIRL / DAC)
 }
 # the levers that keep the plain path's transitions and updates, then bf16 / compile on top
 LEVERS["fast"] = {**LEVERS["direct"], **LEVERS["fused"], **LEVERS["sac_loss"]}
@@ -47,6 +48,8 @@ LEVERS["fast_compile"] = {**LEVERS["fast"], **LEVERS["compile"]}
 LEVERS["fast_dcompile"] = {**LEVERS["fast"], **LEVERS["dcompile"]}
 LEVERS["fast_manual"] = {**LEVERS["fast"], **LEVERS["manual"]}
 LEVERS["fast_manual_bf16"] = {**LEVERS["fast_manual"], **LEVERS["bf16"]}
+LEVERS["fast_all_manual"] = {**LEVERS["fast_manual"], **LEVERS["dmanual"]}
+LEVERS["fast_all_manual_bf16"] = {**LEVERS["fast_all_manual"], **LEVERS["bf16"]}
 LOOPS = ("sac", "airl", "dac_td3", "sb3_sac")
 
 

@@ -6,7 +6,14 @@ import torch
 from airl_torchrl import make_env
 from airl_torchrl.agents import AgentConfig, make_agent
 from airl_torchrl.transforms import AbsorbingState
-from tests.test_speedups import _agent_and_batch, _compare, _run, _with_terminal_steps
+from tests.test_speedups import (  # noqa: F401  (fast_actor: a fixture)
+    _agent_and_batch,
+    _compare,
+    _disc_batch,
+    _run,
+    _with_terminal_steps,
+    fast_actor,
+)
 
 KEYS = ("loss_actor", "loss_qvalue", "loss_alpha")
 
@@ -136,3 +143,50 @@ def test_manual_backward_options_and_errors():
     agent = make_agent(env, AgentConfig(hidden=(8, 8), sac_loss="fast", activation="elu"))
     with pytest.raises(ValueError, match="relu or tanh"):
         agent.loss.forward_backward(_agent_and_batch()[1][0])
+
+
+# ---------------------------------------------------------------------- the discriminators
+def _discriminator_loss(kind, fast_actor, gp_weight=10.0):
+    from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
+    from airl_torchrl.objectives import AIRLLoss, DACLoss
+
+    torch.manual_seed(0)
+    absorbing = kind == "airl_normalised_absorbing"
+    if kind == "dac":
+        return DACLoss(DACDiscriminator(3, 1, hidden=(8, 8)), gp_weight=gp_weight), absorbing
+    disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8, 8), absorbing=absorbing,
+                             reward_input="state_action" if kind == "airl_state_action" else "state",
+                             activation="relu" if kind == "airl_relu" else "tanh",
+                             normalize_obs=absorbing)
+    if absorbing:
+        disc.set_obs_normalization(torch.tensor([0.1, -0.2, 0.0]), torch.tensor([0.5, 2.0, 1.0]))
+    return AIRLLoss(disc, fast_actor.policy_eval, gp_weight=gp_weight, action_low=-2.0,
+                    action_high=2.0, policy_log_prob=fast_actor.loss.log_prob), absorbing
+
+
+@pytest.mark.parametrize("gp_weight", [10.0, 0.0])
+@pytest.mark.parametrize("kind", ["airl_state", "airl_state_action", "airl_normalised_absorbing",
+                                  "airl_relu", "dac"])
+def test_manual_discriminator_gradients_are_autograds(kind, gp_weight, fast_actor):
+    """BCE (with DAC-style expert weights) + gradient penalty: losses and every parameter's
+    gradient as autograd's through the closed-form penalty."""
+
+    loss, absorbing = _discriminator_loss(kind, fast_actor, gp_weight)
+    batch = _disc_batch(3, 1, absorbing=absorbing)
+    batch["expert", "weight"] = torch.rand(16, 1) + 0.5
+    params = list(loss.discriminator.parameters())
+    torch.manual_seed(4)  # the penalty's interpolation
+    ref = loss(batch.clone())
+    (ref["loss_discriminator"] + ref["loss_gradient_penalty"]).backward()
+    ref_grads = [p.grad.clone() for p in params]
+    for p in params:
+        p.grad = None
+    torch.manual_seed(4)
+    out = loss.forward_backward(batch.clone())
+    for k in ref.keys():
+        assert torch.allclose(out[k], ref[k], rtol=1e-5, atol=1e-6), (k, out[k], ref[k])
+    if gp_weight:
+        assert ref["loss_gradient_penalty"] > 0.1
+    for p, g in zip(params, ref_grads):
+        assert p.grad is not None and p.grad.shape == g.shape
+        assert torch.allclose(p.grad, g, rtol=1e-4, atol=1e-6), (p.shape, (p.grad - g).abs().max())

@@ -52,6 +52,7 @@ discriminator:
   normalize_obs: false    # AIRL: g, h and the gradient penalty on expert-normalised states; docs/results_ch3.md
   max_updates: null       # freeze D after this many updates (null: train it throughout)
   compile: false          # torch.compile D's forward + backward (docs/performance.md)
+  backward: autograd      # autograd | manual (D's gradients written out, docs/performance.md)
 demos:
   path: null              # default: the shipped demonstrations of env.id
   n_trajectories: null    # default: all

@@ -60,6 +60,83 @@ def mlp_with_input_grad(mlp: nn.Sequential, x: torch.Tensor) -> tuple[torch.Tens
     return h, grad
 
 
+
+class MLPPenaltyGrads:
+    """The parameter gradients of ``sum_b a_b y_b + sum_b v_b . dy_b/dx_b`` for a Tanh / ReLU MLP
+    ``y = mlp(x)`` with one output, written out (no autograd): what a discriminator loss built
+    on the scores (cotangent ``a``) and on their input gradients (a gradient penalty; cotangent
+    ``v``) needs, without a double backward.
+
+    ``__init__`` runs the forward on all rows of ``x`` (:attr:`y`) and the input gradient on its
+    last ``n_penalty`` rows (:attr:`input_grad`, as :func:`mlp_with_input_grad`), the penalty's
+    points; :meth:`backward` takes ``a`` [B, 1] and ``v`` [n_penalty, in] and sets ``.grad`` of
+    the MLP's parameters. With layers p_k = W_k h_{k-1} + b_k, h_k = act(p_k), d_k = act'(p_k),
+    rho_k = d y / d p_k, the penalty's part is the gradient of the directional derivative
+    S = v . dy/dx, whose forward tangents are t_0 = v, q_k = W_k t_{k-1}, t_k = d_k q_k:
+        dS/dW_k = pbar_k^T h_{k-1} + rho_k^T t_{k-1},  pbar_k = d_k hbar_k + act''(p_k) tbar_k q_k,
+    with tbar_k = W_{k+1}^T rho_{k+1} and hbar_k the back-propagated a and pbar (the usual chain).
+    act'' = -2 h d for tanh, 0 for ReLU."""
+
+    def __init__(self, mlp: nn.Sequential, x: torch.Tensor, n_penalty: int):
+        if not has_closed_form_input_grad(mlp):
+            raise TypeError("MLPPenaltyGrads handles Linear layers with Tanh or ReLU between "
+                            "them and one output")
+        acts = {type(m) for m in mlp if not isinstance(m, nn.Linear)}
+        if len(acts) > 1:
+            raise TypeError("MLPPenaltyGrads needs one activation throughout")
+        self.linears = [m for m in mlp if isinstance(m, nn.Linear)]
+        self.tanh, self.n_penalty = nn.Tanh in acts, int(n_penalty)
+        self.hs, self.ds = [x], []
+        h = x
+        for lin in self.linears[:-1]:
+            p = torch.addmm(lin.bias, h, lin.weight.t())
+            if self.tanh:
+                h = torch.tanh(p)
+                self.ds.append(1 - h * h)
+            else:
+                h = torch.relu(p)
+                self.ds.append((p > 0).to(p.dtype))
+            self.hs.append(h)
+        last = self.linears[-1]
+        self.y = torch.addmm(last.bias, h, last.weight.t())
+        # reverse chain on the penalty's rows: tbar_k = W_{k+1}^T rho_{k+1} (last: w_out)
+        rows = slice(x.shape[0] - self.n_penalty, None)
+        self.tbars, self.rhos = [], []
+        tbar = last.weight.expand(self.n_penalty, -1)
+        for k in range(len(self.ds) - 1, -1, -1):
+            rho = tbar * self.ds[k][rows]
+            self.tbars.insert(0, tbar)
+            self.rhos.insert(0, rho)
+            tbar = rho @ self.linears[k].weight
+        self.input_grad = tbar
+
+    def backward(self, a: torch.Tensor, v: torch.Tensor) -> None:
+        rows = slice(self.hs[0].shape[0] - self.n_penalty, None)
+        t, ts, qs = v, [v], []  # forward tangents on the penalty's rows
+        for lin, d in zip(self.linears[:-1], self.ds):
+            q = t @ lin.weight.t()
+            t = q * d[rows]
+            qs.append(q)
+            ts.append(t)
+        last = self.linears[-1]
+        _accumulate(last.weight, torch.addmm(ts[-1].sum(0, keepdim=True), a.t(), self.hs[-1]))
+        _accumulate(last.bias, a.sum(0))
+        hbar = a * last.weight  # [B, 1] x [1, H]
+        for k in range(len(self.ds) - 1, -1, -1):
+            pbar = self.ds[k] * hbar
+            if self.tanh:  # act'' = -2 h d: through d_k in t_k = d_k q_k
+                pbar[rows] -= 2 * self.hs[k + 1][rows] * self.ds[k][rows] * self.tbars[k] * qs[k]
+            lin = self.linears[k]
+            _accumulate(lin.weight, torch.addmm(pbar.t() @ self.hs[k], self.rhos[k].t(), ts[k]))
+            _accumulate(lin.bias, pbar.sum(0))
+            if k > 0:
+                hbar = pbar @ lin.weight
+
+
+def _accumulate(param: torch.Tensor, grad: torch.Tensor) -> None:
+    param.grad = grad if param.grad is None else param.grad + grad
+
+
 def _features(spec: TensorSpec) -> int:
     return int(spec.shape[-1])
 

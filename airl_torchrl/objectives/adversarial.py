@@ -127,9 +127,68 @@ class AdversarialLoss(LossModule):
         loss = (bce_e * w).mean() + bce_p.mean() if w is not None else bce_e.mean() + bce_p.mean()
         gp = (self.gradient_penalty(inputs_e, inputs_p, term_e, term_p) if self.gp_weight > 0
               else torch.zeros((), device=logit_e.device))
-        with torch.no_grad():
-            diag = {"accuracy_expert": (logit_e > 0).float().mean(),
-                    "accuracy_policy": (logit_p < 0).float().mean(),
-                    "d_expert": torch.sigmoid(logit_e).mean(),
-                    "d_policy": torch.sigmoid(logit_p).mean()}
-        return TensorDict({"loss_discriminator": loss, "loss_gradient_penalty": gp, **diag}, [])
+        return TensorDict({"loss_discriminator": loss, "loss_gradient_penalty": gp,
+                           **self._diagnostics(logit_e, logit_p)}, [])
+
+    @staticmethod
+    @torch.no_grad()
+    def _diagnostics(logit_e, logit_p) -> dict:
+        return {"accuracy_expert": (logit_e > 0).float().mean(),
+                "accuracy_policy": (logit_p < 0).float().mean(),
+                "d_expert": torch.sigmoid(logit_e).mean(), "d_policy": torch.sigmoid(logit_p).mean()}
+
+    # ------------------------------------------------------------------ hand-derived gradients
+    def _score_parts(self, both, terminated, mix, terminated_mix):
+        """Subclasses: ``(score, input_grads, backward)`` of the discriminator's nets on the
+        batch ``both`` (expert then policy rows) and, unless ``mix`` is None, the penalty's
+        input gradients at ``mix``; ``backward(d_score, d_input_grads)`` sets the parameters'
+        ``.grad`` (:class:`~airl_torchrl.modules.networks.MLPPenaltyGrads`)."""
+        raise NotImplementedError(f"{type(self).__name__} has no hand-derived gradients")
+
+    @torch.no_grad()
+    def forward_backward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """:meth:`forward`'s losses with the discriminator's parameter gradients written out
+        instead of autograd's (``discriminator.backward=manual``; the closed-form penalty's
+        networks: Tanh / ReLU MLPs). Sets ``.grad`` of ``loss_discriminator +
+        loss_gradient_penalty``; the same draws as :meth:`forward`. The cotangents:
+            d BCE / d logit = w (sigmoid(logit) - 1) / B (expert),  sigmoid(logit) / B (policy),
+            d L_gp / d grad_x = 2 lambda (||grad|| - 1) grad / (||grad|| B)."""
+        if self.gp_weight > 0 and not self.closed_form_gp:
+            raise ValueError("forward_backward needs the closed-form gradient penalty (Tanh or "
+                             f"ReLU MLPs); {type(self.discriminator).__name__} has none")
+        k = self.tensor_keys
+        expert, policy = tensordict.get(k.expert), tensordict.get(k.policy)
+        if expert.batch_size != policy.batch_size:
+            raise ValueError(f"expert and policy batches must have the same size, got "
+                             f"{tuple(expert.batch_size)} and {tuple(policy.batch_size)}")
+        inputs_e, term_e = self._unpack(expert)
+        inputs_p, term_p = self._unpack(policy)
+        n = inputs_e[0].shape[0]
+        both = [torch.cat([xe, xp]) for xe, xp in zip(inputs_e, inputs_p)]
+        log_pi = self.log_pi(both[0], both[1])
+        mix = term_mix = None
+        if self.gp_weight > 0:  # drawn where gradient_penalty draws it
+            alpha = torch.rand(n, 1, device=both[0].device)
+            term_mix = torch.where(alpha > 0.5, term_e, term_p)
+            mix = [alpha * xe + (1 - alpha) * xp for xe, xp in zip(inputs_e, inputs_p)]
+        score, grads, backward = self._score_parts(both, torch.cat([term_e, term_p]), mix, term_mix)
+        logit = score - log_pi
+        logit_e, logit_p = logit.split([n, n])
+        w = expert.get(k.weight, None)
+        bce_e = F.binary_cross_entropy_with_logits(logit_e, torch.ones_like(logit_e), reduction="none")
+        bce_p = F.binary_cross_entropy_with_logits(logit_p, torch.zeros_like(logit_p), reduction="none")
+        d_logit_e = torch.sigmoid(logit_e) - 1
+        if w is not None:
+            bce_e, d_logit_e = bce_e * w, d_logit_e * w
+        loss = bce_e.mean() + bce_p.mean()
+        d_score = torch.cat([d_logit_e, torch.sigmoid(logit_p)]) / n
+        gp, d_grads = torch.zeros((), device=logit.device), None
+        if mix is not None:
+            norm = torch.sqrt(sum(g.pow(2).sum(-1, keepdim=True) for g in grads if g is not None)
+                              + 1e-12)
+            gp = self.gp_weight * (norm - 1).pow(2).mean()
+            c = 2 * self.gp_weight * (norm - 1) / (norm * n)
+            d_grads = tuple(None if g is None else c * g for g in grads)
+        backward(d_score, d_grads)
+        return TensorDict({"loss_discriminator": loss, "loss_gradient_penalty": gp,
+                           **self._diagnostics(logit_e, logit_p)}, [])
