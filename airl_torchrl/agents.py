@@ -7,6 +7,7 @@ evaluation. :func:`make_agent` builds one from a config; every recipe uses it.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -104,6 +105,15 @@ class AgentConfig:
         """SAC with the Gaussian actor and ``sac_loss='fast'`` (the MCP actor keeps SACLoss)."""
         return self.algorithm == "sac" and self.sac_loss == "fast" and self.actor == "gaussian"
 
+    @property
+    def uses_manual_backward(self) -> bool:
+        """``backward='manual'`` where it applies: FastSACLoss with relu / tanh networks and the
+        l2 critic loss (every other loss keeps autograd)."""
+        from airl_torchrl.objectives.sac_fast import MANUAL_ACTIVATIONS
+
+        return (self.backward == "manual" and self.uses_fast_sac_loss
+                and self.activation in MANUAL_ACTIVATIONS and self.loss_function == "l2")
+
     def _check_schedule(self, final_name: str, anneal_name: str) -> bool:
         """Check a (final value, anneal=(begin, end)) pair of options; True when it is set."""
         final, anneal = getattr(self, final_name), getattr(self, anneal_name)
@@ -155,13 +165,11 @@ class AgentConfig:
             raise ValueError(f"sac_loss must be 'torchrl' or 'fast', got {self.sac_loss!r}")
         if self.backward not in ("autograd", "manual"):
             raise ValueError(f"backward must be 'autograd' or 'manual', got {self.backward!r}")
-        if self.backward == "manual" and self.uses_fast_sac_loss:
-            from airl_torchrl.objectives.sac_fast import MANUAL_ACTIVATIONS
-
-            if self.activation not in MANUAL_ACTIVATIONS or self.loss_function != "l2":
-                raise ValueError("backward='manual' derives FastSACLoss' gradients for activation "
-                                 f"in {MANUAL_ACTIVATIONS} and loss_function='l2', got "
-                                 f"{self.activation!r} and {self.loss_function!r}")
+        if self.backward == "manual" and self.uses_fast_sac_loss and not self.uses_manual_backward:
+            # a default must not break a valid config: autograd, said once
+            warnings.warn(f"backward='manual' derives FastSACLoss' gradients for relu or tanh "
+                          f"networks and the l2 critic loss, not activation={self.activation!r}, "
+                          f"loss_function={self.loss_function!r}: autograd is used")
         if self.actor not in ("gaussian", "mcp"):
             raise ValueError(f"actor must be 'gaussian' or 'mcp', got {self.actor!r}")
         if self.actor == "mcp":
@@ -204,8 +212,7 @@ class OffPolicyAgent(nn.Module):
         self.bf16 = bool(config is not None and config.bf16)
         self._device_type = next(loss.parameters()).device.type
         # FastSACLoss derives its gradients by hand; every other loss uses autograd
-        self.manual_backward = bool(config is not None and config.backward == "manual"
-                                    and config.uses_fast_sac_loss)
+        self.manual_backward = bool(config is not None and config.uses_manual_backward)
         self._forward_backward = self._forward_backward_eager
         if config is not None and config.compile:
             # a fresh batch each call and static shapes: no recompiles after the first updates

@@ -9,6 +9,7 @@ schedule (DAC). The learned reward is saved as an artifact loadable on its own.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -80,9 +81,7 @@ class DiscriminatorConfig:
         if self.backward not in ("autograd", "manual"):
             raise ValueError(f"discriminator.backward must be 'autograd' or 'manual', "
                              f"got {self.backward!r}")
-        if self.backward == "manual" and self.compile:
-            raise ValueError("discriminator.backward=manual writes D's gradients out: there is "
-                             "no autograd graph for discriminator.compile to compile")
+
         if self.normalize_obs and self.method != "airl":
             raise ValueError("discriminator.normalize_obs is implemented for AIRL only")
 
@@ -174,18 +173,18 @@ class DiscriminatorUpdate:
         self.updates = 0
         self._forward_backward = self._forward_backward_eager
         if backward == "manual":
-            if loss.gp_weight > 0 and not loss.closed_form_gp:
-                raise ValueError("discriminator.backward=manual needs the closed-form gradient "
-                                 f"penalty (tanh or relu networks); {type(loss.discriminator).__name__}"
-                                 " has none")
-            self._forward_backward = loss.forward_backward
-        elif compile:
+            if getattr(loss.discriminator, "closed_form_input_grads", False):
+                self._forward_backward = loss.forward_backward
+            else:  # a default must not break a valid config: autograd, said once
+                warnings.warn(f"discriminator.backward=manual needs tanh or relu networks; "
+                              f"{type(loss.discriminator).__name__} has others, so D uses autograd")
+        if compile:
             if loss.gp_weight > 0 and not loss.closed_form_gp:
                 raise ValueError("discriminator.compile needs the closed-form gradient penalty "
                                  "(tanh or relu networks): torch.compile cannot trace the double "
                                  f"backward of {type(loss.discriminator).__name__}'s penalty")
             # fresh batches of one size: one graph, no recompiles
-            self._forward_backward = torch.compile(self._forward_backward_eager, dynamic=False)
+            self._forward_backward = torch.compile(self._forward_backward, dynamic=False)
 
     def _forward_backward_eager(self, batch: TensorDict) -> TensorDict:
         out = self.loss(batch)

@@ -13,7 +13,8 @@ Settings of our loops (``--settings``): ``plain`` (TorchRL Collector, eager upda
 Adam, TorchRL SACLoss), each speed lever alone (``direct``, ``fused``, ``compile``, ``bf16``,
 ``sac_loss``), ``fast`` (the levers that keep the plain path's transitions and updates: direct +
 fused + FastSACLoss) and ``fast_bf16`` / ``fast_compile`` / ``fast_dcompile`` (the
-discriminator's update compiled). Each (loop, setting) is built once,
+discriminator's update compiled); ``fast_manual`` (+ FastSACLoss' hand-derived gradients),
+``fast_all_manual`` (+ D's too: the recipes' defaults) and ``fast_all_manual_bf16``. Each (loop, setting) is built once,
 warmed up (random steps, then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
 ``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
@@ -60,7 +61,7 @@ def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int)
               "trainer.save_buffer=false", "logger.wandb=false", f"threads={threads}",
               # the plain baseline, whatever the configs' defaults; the levers override it
               "agent.fused_optimizer=false", "trainer.collector=torchrl",
-              "agent.sac_loss=torchrl"]
+              "agent.sac_loss=torchrl", "agent.backward=autograd"]
     if loop == "sac":
         name, extra = "experts", ["agent.lr=3e-4", "agent.actor_every=1", "agent.learn_alpha=true"]
     elif loop == "airl":
@@ -68,6 +69,8 @@ def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int)
                                           "agent.lr=3e-4", "agent.actor_every=1"]
     else:
         name, extra = "dac", ["trainer.schedule=step", "demos.n_trajectories=10"]
+    if loop != "sac":
+        extra.append("discriminator.backward=autograd")
     lever = [f"{k}={str(v).lower()}" for k, v in LEVERS[setting].items()
              if loop != "sac" or not k.startswith("discriminator.")]  # SAC has no D
     return name, common + extra + lever

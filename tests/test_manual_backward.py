@@ -6,12 +6,13 @@ import torch
 from airl_torchrl import make_env
 from airl_torchrl.agents import AgentConfig, make_agent
 from airl_torchrl.transforms import AbsorbingState
-from tests.test_speedups import (  # noqa: F401  (fast_actor: a fixture)
+from tests.test_speedups import (  # noqa: F401  (eager_rng, fast_actor: fixtures)
     _agent_and_batch,
     _compare,
     _disc_batch,
     _run,
     _with_terminal_steps,
+    eager_rng,
     fast_actor,
 )
 
@@ -130,19 +131,30 @@ def test_manual_backward_in_bf16_stays_within_autocasts_error():
 def test_manual_backward_options_and_errors():
     with pytest.raises(ValueError, match="backward must be"):
         AgentConfig(backward="symbolic")
-    with pytest.raises(ValueError, match="activation in"):
-        AgentConfig(sac_loss="fast", backward="manual", activation="elu")
-    with pytest.raises(ValueError, match="loss_function='l2'"):
-        AgentConfig(sac_loss="fast", backward="manual", loss_function="smooth_l1")
-    # where FastSACLoss is not used (TD3, the MCP actor, SACLoss) autograd runs
     env = make_env("Pendulum-v1")
+    # what it cannot derive falls back to autograd, with a warning (manual is the default)
+    for kw, match in ((dict(activation="elu"), "activation='elu'"),
+                      (dict(loss_function="smooth_l1"), "loss_function='smooth_l1'")):
+        with pytest.warns(UserWarning, match=match):
+            cfg = AgentConfig(hidden=(8, 8), sac_loss="fast", backward="manual", **kw)
+        assert not cfg.uses_manual_backward and not make_agent(env, cfg).manual_backward
+    # where FastSACLoss is not used (TD3, the MCP actor, SACLoss) autograd runs, silently
     for kw in (dict(algorithm="td3"), dict(actor="mcp", mcp_primitives=2, sac_loss="fast"),
                dict(sac_loss="torchrl")):
         assert not make_agent(env, AgentConfig(hidden=(8, 8), backward="manual", **kw)).manual_backward
+    assert make_agent(env, AgentConfig(hidden=(8, 8), sac_loss="fast", backward="manual")).manual_backward
     # the loss itself refuses what it cannot derive
     agent = make_agent(env, AgentConfig(hidden=(8, 8), sac_loss="fast", activation="elu"))
     with pytest.raises(ValueError, match="relu or tanh"):
         agent.loss.forward_backward(_agent_and_batch()[1][0])
+
+
+def test_compiled_manual_backward_gives_the_eager_numbers(eager_rng):
+    """agent.compile on top of agent.backward=manual compiles the written-out update."""
+    kw = dict(sac_loss="fast", backward="manual", fused_optimizer=False)
+    eager = _run(*_agent_and_batch(**kw))
+    compiled = _run(*_agent_and_batch(compile=True, **kw))
+    _compare(compiled, eager, 1e-4, step_rtol=1e-3)
 
 
 # ---------------------------------------------------------------------- the discriminators
@@ -190,3 +202,36 @@ def test_manual_discriminator_gradients_are_autograds(kind, gp_weight, fast_acto
     for p, g in zip(params, ref_grads):
         assert p.grad is not None and p.grad.shape == g.shape
         assert torch.allclose(p.grad, g, rtol=1e-4, atol=1e-6), (p.shape, (p.grad - g).abs().max())
+
+
+def test_discriminator_update_with_manual_backward(fast_actor):
+    """DiscriminatorUpdate with backward='manual' steps on the written-out gradients (the same
+    step as autograd's); a D without the closed form warns and keeps autograd."""
+    from airl_torchrl.imitation import DiscriminatorUpdate
+    from airl_torchrl.modules import AIRLDiscriminator
+    from airl_torchrl.objectives import AIRLLoss
+    from airl_torchrl.trainer import make_replay_buffer
+
+    batch = _disc_batch(3, 1)
+    steps = {}
+    for backward in ("autograd", "manual"):
+        loss, _ = _discriminator_loss("airl_state", fast_actor)
+        expert, policy = make_replay_buffer(100, 16), make_replay_buffer(100, 16)
+        expert.extend(batch["expert"])
+        policy.extend(batch["policy"])
+        opt = torch.optim.Adam(loss.discriminator.parameters(), lr=1e-3)
+        update = DiscriminatorUpdate(loss, opt, expert, policy, 16, backward=backward)
+        p0 = torch.cat([p.detach().reshape(-1) for p in loss.discriminator.parameters()])
+        torch.manual_seed(7)
+        for _ in range(3):
+            update()
+        steps[backward] = torch.cat([p.detach().reshape(-1) for p in
+                                     loss.discriminator.parameters()]) - p0
+    assert steps["autograd"].norm() > 0
+    assert (steps["manual"] - steps["autograd"]).norm() <= 1e-4 * steps["autograd"].norm()
+    elu = AIRLLoss(AIRLDiscriminator(3, 1, 0.9, hidden=(8,), activation="elu"),
+                   fast_actor.policy_eval, action_low=-2.0, action_high=2.0)
+    with pytest.warns(UserWarning, match="uses autograd"):
+        update = DiscriminatorUpdate(elu, torch.optim.Adam(elu.discriminator.parameters()),
+                                     expert, policy, 16, backward="manual")
+    assert update._forward_backward == update._forward_backward_eager

@@ -33,7 +33,7 @@ agent:
   bf16: false
   fused_optimizer: true
   sac_loss: fast           # fast (FastSACLoss: SACLoss' losses, hand-written forward, 1.4x) | torchrl
-  backward: autograd       # autograd | manual (FastSACLoss' hand-derived gradients; bf16 with it: bf16 hidden layers)
+  backward: manual         # manual (FastSACLoss' hand-derived gradients, autograd's to float rounding; with bf16: bf16 hidden layers) | autograd
   doubly_robust: null      # chapter 4 (DDPG/TD3): advantage | q_only
   dr_hidden: [400, 400, 300]
 trainer:

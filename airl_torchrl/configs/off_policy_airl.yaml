@@ -37,7 +37,7 @@ agent:
   bf16: false
   fused_optimizer: true
   sac_loss: fast           # fast (FastSACLoss: SACLoss' losses, hand-written forward, 1.4x) | torchrl
-  backward: autograd       # autograd | manual (FastSACLoss' hand-derived gradients; bf16 with it: bf16 hidden layers)
+  backward: manual         # manual (FastSACLoss' hand-derived gradients, autograd's to float rounding; with bf16: bf16 hidden layers) | autograd
 discriminator:
   method: airl
   implementation: null    # or 1-4 of section 3.2.3 (a preset that overrides the next two)
@@ -52,7 +52,7 @@ discriminator:
   normalize_obs: false    # AIRL: g, h and the gradient penalty on expert-normalised states; docs/results_ch3.md
   max_updates: null       # freeze D after this many updates (null: train it throughout)
   compile: false          # torch.compile D's forward + backward (docs/performance.md)
-  backward: autograd      # autograd | manual (D's gradients written out, docs/performance.md)
+  backward: manual        # manual (D's gradients written out, autograd's to float rounding; docs/performance.md) | autograd
 demos:
   path: null              # default: the shipped demonstrations of env.id
   n_trajectories: null    # default: all
