@@ -10,6 +10,7 @@ from tests.test_speedups import (  # noqa: F401  (eager_rng, fast_actor: fixture
     _agent_and_batch,
     _compare,
     _disc_batch,
+    _discriminator_loss,
     _run,
     _with_terminal_steps,
     eager_rng,
@@ -158,24 +159,6 @@ def test_compiled_manual_backward_gives_the_eager_numbers(eager_rng):
 
 
 # ---------------------------------------------------------------------- the discriminators
-def _discriminator_loss(kind, fast_actor, gp_weight=10.0):
-    from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
-    from airl_torchrl.objectives import AIRLLoss, DACLoss
-
-    torch.manual_seed(0)
-    absorbing = kind == "airl_normalised_absorbing"
-    if kind == "dac":
-        return DACLoss(DACDiscriminator(3, 1, hidden=(8, 8)), gp_weight=gp_weight), absorbing
-    disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8, 8), absorbing=absorbing,
-                             reward_input="state_action" if kind == "airl_state_action" else "state",
-                             activation="relu" if kind == "airl_relu" else "tanh",
-                             normalize_obs=absorbing)
-    if absorbing:
-        disc.set_obs_normalization(torch.tensor([0.1, -0.2, 0.0]), torch.tensor([0.5, 2.0, 1.0]))
-    return AIRLLoss(disc, fast_actor.policy_eval, gp_weight=gp_weight, action_low=-2.0,
-                    action_high=2.0, policy_log_prob=fast_actor.loss.log_prob), absorbing
-
-
 @pytest.mark.parametrize("gp_weight", [10.0, 0.0])
 @pytest.mark.parametrize("kind", ["airl_state", "airl_state_action", "airl_normalised_absorbing",
                                   "airl_relu", "dac"])

@@ -321,6 +321,28 @@ def _disc_batch(obs_dim=3, act_dim=2, n=16, absorbing=False, seed=0):
     return TensorDict({"expert": half(), "policy": half()}, [])
 
 
+def _discriminator_loss(kind, fast_actor, gp_weight=10.0, closed_form_gp=True):
+    """(loss, absorbing) of a small AIRL ("airl_state", "airl_state_action",
+    "airl_normalised_absorbing", "airl_relu") or DAC ("dac") discriminator, seeded weights."""
+    from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
+    from airl_torchrl.objectives import AIRLLoss, DACLoss
+
+    torch.manual_seed(0)
+    absorbing = kind == "airl_normalised_absorbing"
+    if kind == "dac":
+        return DACLoss(DACDiscriminator(3, 1, hidden=(8, 8)), gp_weight=gp_weight,
+                       closed_form_gp=closed_form_gp), absorbing
+    disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8, 8), absorbing=absorbing,
+                             reward_input="state_action" if kind == "airl_state_action" else "state",
+                             activation="relu" if kind == "airl_relu" else "tanh",
+                             normalize_obs=absorbing)
+    if absorbing:
+        disc.set_obs_normalization(torch.tensor([0.1, -0.2, 0.0]), torch.tensor([0.5, 2.0, 1.0]))
+    return AIRLLoss(disc, fast_actor.policy_eval, gp_weight=gp_weight, action_low=-2.0,
+                    action_high=2.0, policy_log_prob=fast_actor.loss.log_prob,
+                    closed_form_gp=closed_form_gp), absorbing
+
+
 def _penalty_and_grads(loss, batch, seed=4):
     torch.manual_seed(seed)  # the penalty's interpolation weights
     gp = loss(batch.clone())["loss_gradient_penalty"]
@@ -334,25 +356,8 @@ def _penalty_and_grads(loss, batch, seed=4):
 def test_closed_form_gradient_penalty_is_autograds(kind, fast_actor):
     """The written-out input gradient of f (or of DAC's MLP) gives autograd's double-backward
     penalty and the same gradients of the penalty with respect to every D parameter."""
-    from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
-    from airl_torchrl.objectives import AIRLLoss, DACLoss
-
-    torch.manual_seed(0)
-    absorbing = kind == "airl_normalised_absorbing"
-    if kind == "dac":
-        disc = DACDiscriminator(3, 1, hidden=(8, 8))
-        make = lambda cf: DACLoss(disc, gp_weight=10.0, closed_form_gp=cf)  # noqa: E731
-    else:
-        disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8, 8), absorbing=absorbing,
-                                 reward_input="state_action" if kind == "airl_state_action" else "state",
-                                 activation="relu" if kind == "airl_relu" else "tanh",
-                                 normalize_obs=absorbing)
-        if absorbing:
-            disc.set_obs_normalization(torch.tensor([0.1, -0.2, 0.0]), torch.tensor([0.5, 2.0, 1.0]))
-        make = lambda cf: AIRLLoss(disc, fast_actor.policy_eval, gp_weight=10.0, action_low=-2.0,  # noqa: E731
-                                   action_high=2.0, policy_log_prob=fast_actor.loss.log_prob,
-                                   closed_form_gp=cf)
-    closed, autograd = make(True), make(False)
+    (closed, absorbing), (autograd, _) = (_discriminator_loss(kind, fast_actor, closed_form_gp=cf)
+                                          for cf in (True, False))  # seeded: the same weights
     assert closed.closed_form_gp and not autograd.closed_form_gp
     batch = _disc_batch(3, 1, absorbing=absorbing)
     gp_c, grads_c = _penalty_and_grads(closed, batch)

@@ -108,16 +108,21 @@ class AdversarialLoss(LossModule):
                               if g is not None) + 1e-12)
         return self.gp_weight * (norm - 1).pow(2).mean()
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def _halves(self, tensordict: TensorDictBase):
+        """(expert batch, its inputs and flags, the policy's inputs and flags, both halves'
+        inputs concatenated: one discriminator and one log pi pass for the two)."""
         k = self.tensor_keys
         expert, policy = tensordict.get(k.expert), tensordict.get(k.policy)
         if expert.batch_size != policy.batch_size:
             raise ValueError(f"expert and policy batches must have the same size, got "
                              f"{tuple(expert.batch_size)} and {tuple(policy.batch_size)}")
-        inputs_e, term_e = self._unpack(expert)
-        inputs_p, term_p = self._unpack(policy)
-        # one discriminator and one log pi forward for both halves (half the per-call overhead)
+        (inputs_e, term_e), (inputs_p, term_p) = self._unpack(expert), self._unpack(policy)
         both = [torch.cat([xe, xp]) for xe, xp in zip(inputs_e, inputs_p)]
+        return expert, inputs_e, term_e, inputs_p, term_p, both
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        k = self.tensor_keys
+        expert, inputs_e, term_e, inputs_p, term_p, both = self._halves(tensordict)
         logit = (self.discriminator.score(*both, torch.cat([term_e, term_p]))
                  - self.log_pi(both[0], both[1]))
         logit_e, logit_p = logit.split([inputs_e[0].shape[0], inputs_p[0].shape[0]])
@@ -157,14 +162,8 @@ class AdversarialLoss(LossModule):
             raise ValueError("forward_backward needs the closed-form gradient penalty (Tanh or "
                              f"ReLU MLPs); {type(self.discriminator).__name__} has none")
         k = self.tensor_keys
-        expert, policy = tensordict.get(k.expert), tensordict.get(k.policy)
-        if expert.batch_size != policy.batch_size:
-            raise ValueError(f"expert and policy batches must have the same size, got "
-                             f"{tuple(expert.batch_size)} and {tuple(policy.batch_size)}")
-        inputs_e, term_e = self._unpack(expert)
-        inputs_p, term_p = self._unpack(policy)
+        expert, inputs_e, term_e, inputs_p, term_p, both = self._halves(tensordict)
         n = inputs_e[0].shape[0]
-        both = [torch.cat([xe, xp]) for xe, xp in zip(inputs_e, inputs_p)]
         log_pi = self.log_pi(both[0], both[1])
         mix = term_mix = None
         if self.gp_weight > 0:  # drawn where gradient_penalty draws it
