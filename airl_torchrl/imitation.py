@@ -81,7 +81,6 @@ class DiscriminatorConfig:
         if self.backward not in ("autograd", "manual"):
             raise ValueError(f"discriminator.backward must be 'autograd' or 'manual', "
                              f"got {self.backward!r}")
-
         if self.normalize_obs and self.method != "airl":
             raise ValueError("discriminator.normalize_obs is implemented for AIRL only")
 

@@ -391,7 +391,10 @@ def test_discriminator_without_closed_form_falls_back_and_refuses_to_compile(fas
                         compile=True)  # without a penalty there is nothing to refuse
 
 
-def test_compiled_discriminator_update_gives_the_eager_losses_and_parameters(eager_rng, fast_actor):
+@pytest.mark.parametrize("backward", ["autograd", "manual"])
+def test_compiled_discriminator_update_gives_the_eager_losses_and_parameters(eager_rng, fast_actor,
+                                                                             backward):
+    """Compiled (autograd's update, or the written-out gradients) against eager autograd."""
     from tensordict import TensorDict
 
     from airl_torchrl.imitation import DiscriminatorUpdate
@@ -417,7 +420,8 @@ def test_compiled_discriminator_update_gives_the_eager_losses_and_parameters(eag
         loss = AIRLLoss(disc, fast_actor.policy_eval, action_low=-2.0, action_high=2.0,
                         policy_log_prob=fast_actor.loss.log_prob)
         update = DiscriminatorUpdate(loss, torch.optim.Adam(disc.parameters(), lr=1e-2), Batches("expert"),
-                                     Batches("policy"), 16, compile=compile)
+                                     Batches("policy"), 16, compile=compile,
+                                     backward=backward if compile else "autograd")
         p0 = torch.cat([p.detach().reshape(-1) for p in disc.parameters()])
         torch.manual_seed(5)
         outs = [update() for _ in range(3)]
