@@ -16,6 +16,11 @@ critic of another structure is refused instead of silently mis-read.
 Under bf16 autocast (``AgentConfig.bf16``) the hidden layers run in bfloat16 and the output
 layers (Q-values, the Gaussian's parameters) in float32.
 
+:meth:`FastSACLoss.forward_backward` computes the same losses and sets their gradients derived by
+hand, without autograd (``AgentConfig.backward="manual"``, the recipes' default): autograd's
+gradients to float rounding (tests/test_manual_backward.py), ~1.15x faster per update on a CPU,
+~1.2-1.5x with bf16 hidden layers (docs/performance.md).
+
 Differences from ``SACLoss``: it does not write ``td_error`` into the input batch (nothing of
 ours uses prioritized replay, and writing into the input makes a compiled update recompile);
 only ``reduction="mean"``.
