@@ -376,6 +376,9 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
                                **sac_kw)
         else:
             loss = SACLoss(actor, qvalue, **sac_kw)
+        # SACLoss turns target_entropy into a buffer on first access: do it now, not inside a
+        # compiled update (a guard on the attribute would recompile once after it)
+        loss.target_entropy  # noqa: B018
         # SACLoss stacks its own copies of the Q parameters: optimise what the loss holds.
         groups = [OptimGroup("actor", adam(_params(loss.actor_network_params), lr=cfg.lr),
                              ["loss_actor"], cfg.actor_every),

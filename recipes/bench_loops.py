@@ -14,7 +14,8 @@ Adam, TorchRL SACLoss), each speed lever alone (``direct``, ``fused``, ``compile
 ``sac_loss``), ``fast`` (the levers that keep the plain path's transitions and updates: direct +
 fused + FastSACLoss) and ``fast_bf16`` / ``fast_compile`` / ``fast_dcompile`` (the
 discriminator's update compiled); ``fast_manual`` (+ FastSACLoss' hand-derived gradients),
-``fast_all_manual`` (+ D's too: the recipes' defaults) and ``fast_all_manual_bf16``. Each (loop, setting) is built once,
+``fast_all_manual`` (+ D's too: the recipes' defaults), ``fast_all_manual_bf16`` and
+``fast_all_manual_compile`` / ``fast_all_manual_bf16_compile`` (the written-out updates compiled). Each (loop, setting) is built once,
 warmed up (random steps, then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
 ``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
@@ -51,6 +52,10 @@ LEVERS["fast_manual"] = {**LEVERS["fast"], **LEVERS["manual"]}
 LEVERS["fast_manual_bf16"] = {**LEVERS["fast_manual"], **LEVERS["bf16"]}
 LEVERS["fast_all_manual"] = {**LEVERS["fast_manual"], **LEVERS["dmanual"]}
 LEVERS["fast_all_manual_bf16"] = {**LEVERS["fast_all_manual"], **LEVERS["bf16"]}
+# the written-out updates compiled (the agent's and, for AIRL / DAC, the discriminator's)
+LEVERS["fast_all_manual_compile"] = {**LEVERS["fast_all_manual"], **LEVERS["compile"],
+                                     **LEVERS["dcompile"]}
+LEVERS["fast_all_manual_bf16_compile"] = {**LEVERS["fast_all_manual_compile"], **LEVERS["bf16"]}
 LOOPS = ("sac", "airl", "dac_td3", "sb3_sac")
 
 
