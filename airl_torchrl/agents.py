@@ -87,8 +87,9 @@ class AgentConfig:
     dr_hidden: Sequence[int] = (400, 400, 300)
     dr_v_hat_target: str = "q_hat"  # "q_hat": V_hat(s) <- Q_hat'(s, pi'(s)); "td": the thesis'
     # speed (docs/performance.md): torch.compile the loss forward + backward (the first updates
-    # compile, ~20-60 s on a CPU); bfloat16 autocast of the losses with fp32 master weights (CPU
-    # AMX, GPU tensor cores); fused Adam kernels
+    # compile, ~20-60 s on a CPU; with backward="manual" the written-out update, which pays on a
+    # CPU); bfloat16 autocast of the losses with fp32 master weights (CPU AMX, GPU tensor
+    # cores); fused Adam kernels
     compile: bool = False
     bf16: bool = False
     fused_optimizer: bool = True
