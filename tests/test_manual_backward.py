@@ -218,3 +218,5 @@ def test_discriminator_update_with_manual_backward(fast_actor):
         update = DiscriminatorUpdate(elu, torch.optim.Adam(elu.discriminator.parameters()),
                                      expert, policy, 16, backward="manual")
     assert update._forward_backward == update._forward_backward_eager
+    with pytest.raises(ValueError, match="Tanh or ReLU"):
+        elu.forward_backward(batch)

@@ -158,9 +158,9 @@ class AdversarialLoss(LossModule):
         loss_gradient_penalty``; the same draws as :meth:`forward`. The cotangents:
             d BCE / d logit = w (sigmoid(logit) - 1) / B (expert),  sigmoid(logit) / B (policy),
             d L_gp / d grad_x = 2 lambda (||grad|| - 1) grad / (||grad|| B)."""
-        if self.gp_weight > 0 and not self.closed_form_gp:
-            raise ValueError("forward_backward needs the closed-form gradient penalty (Tanh or "
-                             f"ReLU MLPs); {type(self.discriminator).__name__} has none")
+        if not getattr(self.discriminator, "closed_form_input_grads", False):
+            raise ValueError("forward_backward writes out the gradients of Tanh or ReLU MLPs; "
+                             f"{type(self.discriminator).__name__} has other layers")
         k = self.tensor_keys
         expert, inputs_e, term_e, inputs_p, term_p, both = self._halves(tensordict)
         n = inputs_e[0].shape[0]
