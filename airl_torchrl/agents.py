@@ -203,6 +203,10 @@ class OffPolicyAgent(nn.Module):
         self.target_updater = target_updater
         self.policy_explore = policy_explore
         self.policy_eval = policy_eval
+        # the same sampling without the actor's module stack, for direct stepping (FastSACLoss)
+        from airl_torchrl.objectives.sac_fast import FastSACExploration, FastSACLoss
+
+        self.fast_policy_explore = FastSACExploration(loss) if isinstance(loss, FastSACLoss) else None
         self.target_every = target_every
         self.config = config
         self.num_updates = 0

@@ -313,7 +313,8 @@ class Trainer:
         fpb = cfg.frames_per_batch
         warmup_left = max(cfg.warmup_steps - self.env_steps, 0)
         if cfg.collector == "direct":
-            collector = DirectStepper(self.env, self.agent.policy_explore, remaining, warmup_left)
+            policy = self.agent.fast_policy_explore or self.agent.policy_explore
+            collector = DirectStepper(self.env, policy, remaining, warmup_left)
         else:
             collector = Collector(self.env, self.agent.policy_explore, frames_per_batch=fpb,
                                   total_frames=int(math.ceil(remaining / fpb)) * fpb,

@@ -107,6 +107,30 @@ def test_direct_stepping_yields_the_collectors_transitions(algorithm):
     assert not torch.allclose(a["action"][10:], greedy[10:])  # exploration (RANDOM mode) is on
 
 
+def test_fast_exploration_policy_gives_the_actor_modules_transitions():
+    """FastSACExploration (the trainer's direct stepping with FastSACLoss) draws what the
+    actor module draws: the module's transitions through the Collector, bit for bit."""
+    def transitions(fast):
+        torch.manual_seed(0)
+        env = make_env("Pendulum-v1", seed=0)
+        agent = make_agent(env, AgentConfig(hidden=(16, 16), sac_loss="fast"))
+        assert agent.fast_policy_explore is not None
+        frames = (DirectStepper(env, agent.fast_policy_explore, 250, 10) if fast else
+                  Collector(env, agent.policy_explore, frames_per_batch=1, total_frames=250,
+                            init_random_frames=10))
+        torch.manual_seed(1)
+        keys = list(env.fake_tensordict().keys(True, True))
+        out = torch.cat([d.reshape(-1).select(*keys) for d in frames])
+        frames.shutdown()
+        return out
+
+    a, b = transitions(True), transitions(False)
+    for key in a.keys(True, True):
+        assert torch.equal(a[key], b[key]), key
+    assert a["action"][10:].std() > 0.1  # sampled, past the random warm-up
+    assert make_agent(make_env("Pendulum-v1"), AgentConfig(hidden=(8, 8))).fast_policy_explore is None
+
+
 def test_direct_stepping_refuses_a_batched_env():
     from torchrl.envs import SerialEnv
 

@@ -393,9 +393,26 @@ class FastSACLoss(SACLoss):
                            "entropy": -log_prob.mean()}, [])
 
 
+class FastSACExploration:
+    """SAC's exploration policy read off a :class:`FastSACLoss`: a ~ pi(.|s) by
+    :meth:`FastSACLoss.policy`, the actor module's sample for the same noise (the same draws,
+    the action to float rounding), without the actor's TensorDict modules and distribution
+    object (docs/performance.md). A callable on a TensorDict for the trainer's direct
+    stepping, which samples in RANDOM exploration mode; it always samples."""
+
+    def __init__(self, loss: FastSACLoss):
+        self.loss = loss
+
+    @torch.no_grad()
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        obs = td.get(self.loss.obs_key)
+        action = self.loss.policy(obs.reshape(-1, obs.shape[-1]))[0]
+        return td.set(self.loss.tensor_keys.action, action.reshape(*obs.shape[:-1], -1))
+
+
 def _set_grads(layers, grads) -> None:
     for (w, b), (dw, db) in zip(layers, grads):
         w.grad, b.grad = dw, db
 
 
-__all__ = ["FastSACLoss"]
+__all__ = ["FastSACLoss", "FastSACExploration"]
