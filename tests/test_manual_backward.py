@@ -84,6 +84,22 @@ def test_manual_gradients_are_autograds(case):
         assert (t.abs() > 1 - 1e-6).float().mean() > 0.5  # most actions sat on the clamp
 
 
+def test_manual_gradients_accumulate_like_backward(fast_actor):
+    """Two calls without zeroing add up, as two backward() calls do (SAC and D)."""
+    agent, batches = _agent_and_batch(sac_loss="fast")
+    loss_d, _ = _discriminator_loss("airl_state", fast_actor)
+    for loss, params, batch, seed in (
+            (agent.loss, [p for _, p in _trainable(agent.loss)], batches[0], 3),
+            (loss_d, list(loss_d.discriminator.parameters()), _disc_batch(3, 1), 4)):
+        torch.manual_seed(seed)
+        loss.forward_backward(batch.clone())
+        once = [p.grad.clone() for p in params]
+        torch.manual_seed(seed)  # the same noise again, onto the gradients already there
+        loss.forward_backward(batch.clone())
+        for p, g in zip(params, once):
+            assert g.abs().max() > 0 and torch.allclose(p.grad, 2 * g, rtol=1e-6, atol=1e-8)
+
+
 def test_manual_backward_sets_only_the_due_gradients():
     """TD3-style delayed actor (actor_every=2): a critic-only step leaves the actor's and the
     temperature's gradients unset, as autograd on loss_qvalue alone does."""

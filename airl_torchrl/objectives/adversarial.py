@@ -154,8 +154,9 @@ class AdversarialLoss(LossModule):
     def forward_backward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """:meth:`forward`'s losses with the discriminator's parameter gradients written out
         instead of autograd's (``discriminator.backward=manual``; the closed-form penalty's
-        networks: Tanh / ReLU MLPs). Sets ``.grad`` of ``loss_discriminator +
-        loss_gradient_penalty``; the same draws as :meth:`forward`. The cotangents:
+        networks: Tanh / ReLU MLPs). Adds the gradients of ``loss_discriminator +
+        loss_gradient_penalty`` to the parameters' ``.grad``, as ``backward()`` does; the same
+        draws as :meth:`forward`. The cotangents:
             d BCE / d logit = w (sigmoid(logit) - 1) / B (expert),  sigmoid(logit) / B (policy),
             d L_gp / d grad_x = 2 lambda (||grad|| - 1) grad / (||grad|| B)."""
         if not getattr(self.discriminator, "closed_form_input_grads", False):

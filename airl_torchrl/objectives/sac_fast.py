@@ -267,8 +267,8 @@ class FastSACLoss(SACLoss):
                                                                  "loss_alpha"),
                          dtype: torch.dtype = torch.float32) -> TensorDictBase:
         """:meth:`forward`'s losses with their gradients derived by hand, without autograd: the
-        ``.grad`` of the parameters of each loss in ``keys`` is set (what ``sum(losses[keys])
-        .backward()`` gives, to float rounding; ``tests/test_speedups.py``). ``dtype=bfloat16``
+        gradients of the losses in ``keys`` are added to the parameters' ``.grad`` (what
+        ``sum(losses[keys]).backward()`` does, to float rounding; tests/test_manual_backward.py). ``dtype=bfloat16``
         runs the hidden layers in bf16 (output layers fp32). Why: autograd's bookkeeping costs
         as much as the small matrix products themselves (docs/performance.md).
 
@@ -352,7 +352,8 @@ class FastSACLoss(SACLoss):
         if self.target_entropy is not None:
             loss_alpha = (-self.log_alpha.detach() * (lp + self.target_entropy)).mean()
             if "loss_alpha" in keys:
-                self.log_alpha.grad = -(lp + self.target_entropy).mean().reshape(self.log_alpha.shape)
+                g = -(lp + self.target_entropy).mean().reshape(self.log_alpha.shape)
+                self.log_alpha.grad = g if self.log_alpha.grad is None else self.log_alpha.grad + g
         else:
             loss_alpha = torch.zeros((), device=lp.device)
         return TensorDict({"loss_actor": loss_actor, "loss_qvalue": loss_qvalue,
@@ -411,8 +412,10 @@ class FastSACExploration:
 
 
 def _set_grads(layers, grads) -> None:
+    """Add to each parameter's ``.grad``, as ``backward()`` does."""
     for (w, b), (dw, db) in zip(layers, grads):
-        w.grad, b.grad = dw, db
+        for p, g in ((w, dw), (b, db)):
+            p.grad = g if p.grad is None else p.grad + g
 
 
 __all__ = ["FastSACLoss", "FastSACExploration"]
