@@ -119,21 +119,22 @@ class MLPPenaltyGrads:
             qs.append(q)
             ts.append(t)
         last = self.linears[-1]
-        _accumulate(last.weight, torch.addmm(ts[-1].sum(0, keepdim=True), a.t(), self.hs[-1]))
-        _accumulate(last.bias, a.sum(0))
+        accumulate_grad(last.weight, torch.addmm(ts[-1].sum(0, keepdim=True), a.t(), self.hs[-1]))
+        accumulate_grad(last.bias, a.sum(0))
         hbar = a * last.weight  # [B, 1] x [1, H]
         for k in range(len(self.ds) - 1, -1, -1):
             pbar = self.ds[k] * hbar
             if self.tanh:  # act'' = -2 h d: through d_k in t_k = d_k q_k
                 pbar[rows] -= 2 * self.hs[k + 1][rows] * self.ds[k][rows] * self.tbars[k] * qs[k]
             lin = self.linears[k]
-            _accumulate(lin.weight, torch.addmm(pbar.t() @ self.hs[k], self.rhos[k].t(), ts[k]))
-            _accumulate(lin.bias, pbar.sum(0))
+            accumulate_grad(lin.weight, torch.addmm(pbar.t() @ self.hs[k], self.rhos[k].t(), ts[k]))
+            accumulate_grad(lin.bias, pbar.sum(0))
             if k > 0:
                 hbar = pbar @ lin.weight
 
 
-def _accumulate(param: torch.Tensor, grad: torch.Tensor) -> None:
+def accumulate_grad(param: torch.Tensor, grad: torch.Tensor) -> None:
+    """Add ``grad`` to ``param.grad``, as ``backward()`` does (written-out gradients)."""
     param.grad = grad if param.grad is None else param.grad + grad
 
 

@@ -36,7 +36,7 @@ from torch.nn import functional as F
 from torchrl.objectives import SACLoss, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
-from airl_torchrl.modules.networks import find_obs_norm, normalize_obs
+from airl_torchrl.modules.networks import accumulate_grad, find_obs_norm, normalize_obs
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 _ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh, "elu": F.elu, "leaky_relu": F.leaky_relu}
@@ -201,21 +201,31 @@ class FastSACLoss(SACLoss):
         norm, layers = net or self.actor_net()
         out = mlp(_normalized(obs, norm), layers, self._act)
         loc, raw_scale = out.chunk(2, -1)
-        return loc, (F.softplus(raw_scale + self._sp_shift) + self._sp_min).clamp_min(self.scale_lb)
+        return loc, self._scale(raw_scale + self._sp_shift)[1]
+
+    def _scale(self, shifted_raw: Tensor) -> tuple[Tensor, Tensor]:
+        """biased_softplus then clamp_min(scale_lb): (sigma before the clamp, sigma)."""
+        free = F.softplus(shifted_raw) + self._sp_min
+        return free, free.clamp_min(self.scale_lb)
+
+    def _squash(self, loc: Tensor, scale: Tensor, eps: Tensor):
+        """z = mu + sigma eps, tanh(z), the action a = tanh(z) scale_a + loc_a (kept off the bounds,
+        as SafeTanh) and log pi(a|s) = log N(z; mu, sigma) - log|d tanh(z)/dz| - log scale_a."""
+        z = loc + scale * eps
+        tanh_z = torch.tanh(z)
+        log_prob = (-0.5 * eps.pow(2) - scale.log() - _LOG_SQRT_2PI
+                    - 2.0 * (math.log(2.0) - z - F.softplus(-2.0 * z))
+                    - self._act_scale.log()).sum(-1)
+        res = torch.finfo(z.dtype).resolution
+        action = tanh_z.clamp(-1 + res, 1 - res) * self._act_scale + self._act_loc
+        return tanh_z, action, log_prob
 
     def policy(self, obs: Tensor, eps: Tensor | None = None, net=None) -> tuple[Tensor, Tensor]:
         """a ~ pi(.|s) (reparameterised with ``eps``, drawn when None) and log pi(a|s)."""
         loc, scale = self.gaussian(obs, net)
         if eps is None:
             eps = torch.empty_like(loc).normal_()
-        z = loc + scale * eps
-        # log N(z; loc, scale) - log|d tanh(z)/dz| - log(bounds' half-width)
-        log_prob = (-0.5 * eps.pow(2) - scale.log() - _LOG_SQRT_2PI
-                    - 2.0 * (math.log(2.0) - z - F.softplus(-2.0 * z))
-                    - self._act_scale.log()).sum(-1)
-        eps_tanh = torch.finfo(z.dtype).resolution  # SafeTanh: keep the action off the bounds
-        action = torch.tanh(z).clamp(-1 + eps_tanh, 1 - eps_tanh) * self._act_scale + self._act_loc
-        return action, log_prob
+        return self._squash(loc, scale, eps)[1:]
 
     @torch.no_grad()
     def log_prob(self, obs: Tensor, action: Tensor) -> Tensor:
@@ -268,8 +278,8 @@ class FastSACLoss(SACLoss):
                          dtype: torch.dtype = torch.float32) -> TensorDictBase:
         """:meth:`forward`'s losses with their gradients derived by hand, without autograd: the
         gradients of the losses in ``keys`` are added to the parameters' ``.grad`` (what
-        ``sum(losses[keys]).backward()`` does, to float rounding; tests/test_manual_backward.py). ``dtype=bfloat16``
-        runs the hidden layers in bf16 (output layers fp32). Why: autograd's bookkeeping costs
+        ``sum(losses[keys]).backward()`` does, to float rounding; tests/test_manual_backward.py).
+        ``dtype=bfloat16`` runs the hidden layers in bf16 (output layers fp32). Why: autograd's bookkeeping costs
         as much as the small matrix products themselves (docs/performance.md).
 
         Batched: the actor runs once on [s'; s], the critics once on [(s, a); (s, a~)]. The
@@ -281,8 +291,9 @@ class FastSACLoss(SACLoss):
         """
         if self._act_grad is None or self.loss_function != "l2":
             raise ValueError("forward_backward derives the gradients of relu or tanh networks and "
-                             f"the l2 critic loss; this loss has {self.loss_function!r} and "
-                             "another activation, use forward() and autograd")
+                             f"the l2 critic loss; this loss has loss_function="
+                             f"{self.loss_function!r} and {self._act.__name__}: use forward() "
+                             "and autograd")
         obs = tensordict.get(self.obs_key)
         action = tensordict.get(self.tensor_keys.action)
         nxt = tensordict.get("next")
@@ -302,17 +313,10 @@ class FastSACLoss(SACLoss):
                                     dtype)
             loc, raw = out.chunk(2, -1)
             raw = raw + self._sp_shift
-            scale_free = F.softplus(raw) + self._sp_min
-            scale = scale_free.clamp_min(self.scale_lb)
+            scale_free, scale = self._scale(raw)
             eps = torch.empty_like(loc)
             eps[:n].normal_(), eps[n:].normal_()  # SACLoss' draw order: next state, then state
-            z = loc + scale * eps
-            tanh_z = torch.tanh(z)
-            log_prob = (-0.5 * eps.pow(2) - scale.log() - _LOG_SQRT_2PI
-                        - 2.0 * (math.log(2.0) - z - F.softplus(-2.0 * z))
-                        - self._act_scale.log()).sum(-1)
-            res = torch.finfo(z.dtype).resolution
-            new_action = tanh_z.clamp(-1 + res, 1 - res) * self._act_scale + self._act_loc
+            tanh_z, new_action, log_prob = self._squash(loc, scale, eps)
             # target: y = r + gamma (1 - terminated) min_i [Q'_i(s', a') - alpha log pi(a'|s')]
             n_q = c_layers[0][0].shape[0]
             x_t = torch.cat([_normalized(next_obs, t_norm), new_action[:n]], -1)
@@ -338,6 +342,7 @@ class FastSACLoss(SACLoss):
             g_action = g_x.sum(0)[:, -n_act:]
             # backward, actor (rows n:): through a~ = tanh(z) scale_a + loc_a and log pi
             t, e, sc = tanh_z[n:], eps[n:], scale[n:]
+            res = torch.finfo(t.dtype).resolution
             inside = (t.abs() <= 1 - res).to(t.dtype)  # clamp passes no gradient at the bounds
             g_z = g_action * self._act_scale * (1 - t * t) * inside + (2.0 * alpha / n) * t
             g_scale = g_z * e - (alpha / n) / sc
@@ -352,8 +357,8 @@ class FastSACLoss(SACLoss):
         if self.target_entropy is not None:
             loss_alpha = (-self.log_alpha.detach() * (lp + self.target_entropy)).mean()
             if "loss_alpha" in keys:
-                g = -(lp + self.target_entropy).mean().reshape(self.log_alpha.shape)
-                self.log_alpha.grad = g if self.log_alpha.grad is None else self.log_alpha.grad + g
+                accumulate_grad(self.log_alpha,
+                                -(lp + self.target_entropy).mean().reshape(self.log_alpha.shape))
         else:
             loss_alpha = torch.zeros((), device=lp.device)
         return TensorDict({"loss_actor": loss_actor, "loss_qvalue": loss_qvalue,
@@ -412,10 +417,9 @@ class FastSACExploration:
 
 
 def _set_grads(layers, grads) -> None:
-    """Add to each parameter's ``.grad``, as ``backward()`` does."""
     for (w, b), (dw, db) in zip(layers, grads):
-        for p, g in ((w, dw), (b, db)):
-            p.grad = g if p.grad is None else p.grad + g
+        accumulate_grad(w, dw)
+        accumulate_grad(b, db)
 
 
 __all__ = ["FastSACLoss", "FastSACExploration"]
