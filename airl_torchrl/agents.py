@@ -2,7 +2,7 @@
 
 An :class:`OffPolicyAgent` holds a TorchRL loss, its optimizers (one per parameter group, each
 with its own update period: TD3's delayed actor), a :class:`~torchrl.objectives.SoftUpdate` for
-the target networks, an exploration policy for data collection and a deterministic one for
+the target networks (its one-kernel form, :class:`~airl_torchrl.objectives.targets.ForeachSoftUpdate`), an exploration policy for data collection and a deterministic one for
 evaluation. :func:`make_agent` builds one from a config; every recipe uses it.
 """
 from __future__ import annotations
@@ -17,13 +17,28 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss, ValueEstimators
 
-from airl_torchrl.guard import check_all_finite, check_finite, grad_norm, norm_of, optimizer_params
+from airl_torchrl.guard import (
+    DivergenceError,
+    check_all_finite,
+    check_finite,
+    grad_norm,
+    norm_of,
+    optimizer_params,
+)
 from airl_torchrl.modules.networks import (
     ObsNorm,
     make_deterministic_actor,
     make_gaussian_exploration,
     make_qvalue,
     make_tanh_gaussian_actor,
+)
+from airl_torchrl.objectives.targets import ForeachSoftUpdate
+from airl_torchrl.optim import (
+    check_guardable,
+    guarded_adam_step,
+    guarded_lerp_,
+    init_adam_state,
+    lr_tensors,
 )
 from airl_torchrl.transforms.absorbing import has_absorbing_state
 
@@ -219,10 +234,16 @@ class OffPolicyAgent(nn.Module):
         # FastSACLoss derives its gradients by hand; every other loss uses autograd
         self.manual_backward = bool(config is not None and config.uses_manual_backward)
         self._forward_backward = self._forward_backward_eager
+        self._guarded_update = None
         if config is not None and config.compile:
             # a fresh batch each call and static shapes: no recompiles after the first updates
             # (one graph per set of due loss keys, e.g. TD3's critic-only and critic+actor steps)
             self._forward_backward = torch.compile(self._forward_backward_eager, dynamic=False)
+            if self.manual_backward and critic_target_augmenter is None:
+                # no autograd in the graph: the guard, Adam and the targets go in it too
+                for g in self.groups:
+                    check_guardable(g.optimizer)
+                self._guarded_update = torch.compile(self._guarded_update_eager, dynamic=False)
 
     def _forward_backward_eager(self, batch: TensorDictBase, keys: tuple[str, ...]) -> TensorDictBase:
         if self.manual_backward:  # FastSACLoss sets the gradients itself
@@ -231,6 +252,17 @@ class OffPolicyAgent(nn.Module):
             losses = self.loss(batch)
         sum(losses[k] for k in keys).backward()
         return losses.detach()
+
+    def _guarded_update_eager(self, batch: TensorDictBase, keys: tuple[str, ...],
+                              due: tuple[str, ...], lrs: list[torch.Tensor],
+                              targets: list[torch.Tensor], sources: list[torch.Tensor]):
+        """The losses, their gradients, Adam's step of the ``due`` groups and the soft target
+        update (``targets`` empty: not due), applied only if all is finite (airl_torchrl.optim)."""
+        losses = self._forward_backward_eager(batch, keys)
+        optimizers = [g.optimizer for g in self.groups if g.name in due]
+        ok = guarded_adam_step(optimizers, lrs, [losses[k] for k in keys])
+        guarded_lerp_(targets, sources, self.target_updater.tau, ok)
+        return losses, ok
 
     def update(self, batch: TensorDictBase) -> TensorDictBase:
         """One gradient step of every due parameter group on ``batch``; returns detached losses.
@@ -254,19 +286,36 @@ class OffPolicyAgent(nn.Module):
         keys = tuple(k for g in due for k in g.loss_keys)
         for g in self.groups:
             g.optimizer.zero_grad(set_to_none=True)
+        targets_due = self.num_updates % self.target_every == 0
+        if self._guarded_update is not None:  # one graph, one host sync
+            for g in due:
+                init_adam_state(g.optimizer)
+            losses, ok = self._guarded_update(
+                batch, keys, tuple(g.name for g in due), lr_tensors([g.optimizer for g in due]),
+                *(self.target_updater.pairs() if targets_due else ([], [])))
+            if not bool(ok):  # nothing was applied: name what is not finite
+                self._check_losses_and_grads(losses, keys, due, name, step)
+                raise DivergenceError(f"parameter of {'/'.join(g.name for g in due)} after the "
+                                      f"step", name, step, state_is_good=True)
+            self.num_updates += 1
+            return losses.update(aux) if aux is not None else losses
         losses = self._forward_backward(batch, keys)
         # one host sync for all losses and gradient norms, one for all parameters
-        check_all_finite({**{key: losses[key] for key in keys},
-                          **{f"gradient norm of {g.name}": grad_norm(optimizer_params(g.optimizer))
-                             for g in due}}, name, step)
+        self._check_losses_and_grads(losses, keys, due, name, step)
         for g in due:
             g.optimizer.step()
         check_all_finite({f"parameter of {g.name}": norm_of(optimizer_params(g.optimizer))
                           for g in due}, name, step, state_is_good=False)
-        if self.num_updates % self.target_every == 0:
+        if targets_due:
             self.target_updater.step()
         self.num_updates += 1
         return losses.update(aux) if aux is not None else losses
+
+    @staticmethod
+    def _check_losses_and_grads(losses, keys, due, name: str, step: int) -> None:
+        check_all_finite({**{key: losses[key] for key in keys},
+                          **{f"gradient norm of {g.name}": grad_norm(optimizer_params(g.optimizer))
+                             for g in due}}, name, step)
 
     def scheduled_target_entropy(self) -> float:
         """The target entropy of the schedule at the current update (linear from begin to end)."""
@@ -412,7 +461,7 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
                   OptimGroup("critic", adam(_params(critic_params), lr=cfg.lr), [critic_key])]
         policy_explore = make_gaussian_exploration(actor, act_spec, cfg.exploration_noise)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
-    updater = SoftUpdate(loss, tau=cfg.tau)
+    updater = ForeachSoftUpdate(loss, tau=cfg.tau)
     augmenter = None
     if cfg.doubly_robust is not None:
         from airl_torchrl.objectives.doubly_robust import (

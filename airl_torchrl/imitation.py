@@ -15,16 +15,24 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, unravel_key
 
 from airl_torchrl.agents import save_policy, set_fused
 from airl_torchrl.artifacts import demos_path
 from airl_torchrl.data import Demonstrations, load_demonstrations
 from airl_torchrl.envs import make_env
-from airl_torchrl.guard import check_all_finite, check_finite, grad_norm, norm_of, optimizer_params
+from airl_torchrl.guard import (
+    DivergenceError,
+    check_all_finite,
+    check_finite,
+    grad_norm,
+    norm_of,
+    optimizer_params,
+)
 from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss, FastSACLoss
+from airl_torchrl.optim import check_guardable, guarded_adam_step, init_adam_state, lr_tensors
 from airl_torchrl.trainer import Trainer, make_replay_buffer
 from airl_torchrl.transforms import (AbsorbingState, DemoStartStates, LearnedReward,
                                      wrap_absorbing_demonstrations)
@@ -177,11 +185,16 @@ class DiscriminatorUpdate:
             else:  # a default must not break a valid config: autograd, said once
                 warnings.warn(f"discriminator.backward=manual needs tanh or relu networks; "
                               f"{type(loss.discriminator).__name__} has others, so D uses autograd")
+        self._guarded_step = None
         if compile:
             if loss.gp_weight > 0 and not loss.closed_form_gp:
                 raise ValueError("discriminator.compile needs the closed-form gradient penalty "
                                  "(tanh or relu networks): torch.compile cannot trace the double "
                                  f"backward of {type(loss.discriminator).__name__}'s penalty")
+            if self._forward_backward == loss.forward_backward:
+                # no autograd in the graph: the guard and Adam's step go in it too
+                check_guardable(optimizer)
+                self._guarded_step = torch.compile(self._guarded_step_eager, dynamic=False)
             # fresh batches of one size: one graph, no recompiles
             self._forward_backward = torch.compile(self._forward_backward, dynamic=False)
 
@@ -189,6 +202,13 @@ class DiscriminatorUpdate:
         out = self.loss(batch)
         (out["loss_discriminator"] + out["loss_gradient_penalty"]).backward()
         return out.detach()
+
+    def _guarded_step_eager(self, batch: TensorDict, lrs: list[torch.Tensor]):
+        """The written-out gradients and Adam's step, applied only if all is finite."""
+        out = self.loss.forward_backward(batch)
+        ok = guarded_adam_step([self.optimizer], lrs,
+                               [out["loss_discriminator"], out["loss_gradient_penalty"]])
+        return out, ok
 
     @property
     def steps_taken(self) -> int:
@@ -216,14 +236,26 @@ class DiscriminatorUpdate:
                             "policy": self.policy_buffer.storage[idx]}, [])
         name, step = type(self.loss).__name__, self.updates
         self.optimizer.zero_grad(set_to_none=True)
-        out = self._forward_backward(batch)
         params = optimizer_params(self.optimizer)
-        check_all_finite({key: out[key] for key in ("loss_discriminator", "loss_gradient_penalty")}
-                         | {"gradient norm of discriminator": grad_norm(params)}, name, step)
-        self.optimizer.step()
-        check_finite("parameter of discriminator", norm_of(params), name, step, state_is_good=False)
+        if self._guarded_step is not None:  # one graph, one host sync
+            init_adam_state(self.optimizer)
+            out, ok = self._guarded_step(batch, lr_tensors([self.optimizer]))
+            if not bool(ok):  # nothing was applied: name what is not finite
+                self._check_losses_and_grads(out, params, name, step)
+                raise DivergenceError("parameter of discriminator after the step", name, step)
+        else:
+            out = self._forward_backward(batch)
+            self._check_losses_and_grads(out, params, name, step)
+            self.optimizer.step()
+            check_finite("parameter of discriminator", norm_of(params), name, step,
+                         state_is_good=False)
         self.updates += 1
         return out
+
+    @staticmethod
+    def _check_losses_and_grads(out, params, name: str, step: int) -> None:
+        check_all_finite({key: out[key] for key in ("loss_discriminator", "loss_gradient_penalty")}
+                         | {"gradient norm of discriminator": grad_norm(params)}, name, step)
 
 
 def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer:
@@ -284,7 +316,9 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
                       replay_buffer=replay_buffer, phases=phases,
                       extra_eval_rewards={"learned": loss.reward},
                       extra_state={"discriminator": disc, "discriminator_optimizer": disc_opt},
-                      checkpoint_meta={**p.checkpoint_meta(seed), "reward": reward_meta})
+                      checkpoint_meta={**p.checkpoint_meta(seed), "reward": reward_meta},
+                      # D's policy batch is read from the storage (DiscriminatorUpdate)
+                      update_keys=[k[1:] for k in map(unravel_key, loss.in_keys) if k[0] == "policy"])
     trainer.reward_loss, trainer.reward_meta = loss, reward_meta
     return trainer
 

@@ -24,7 +24,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import NestedKey, TensorDictBase, unravel_key
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
@@ -42,6 +42,7 @@ ABSORBING_COUNT = AbsorbingState.COUNT_KEY
 
 SCHEDULES = ("step", "episode")
 COLLECTORS = ("torchrl", "direct")
+STORES = ("all", "update_keys")
 
 
 @dataclass
@@ -60,6 +61,9 @@ class TrainerConfig:
     # "torchrl": a TorchRL Collector; "direct": step the env in this loop (same transitions, no
     # per-step collector overhead; docs/performance.md)
     collector: str = "torchrl"
+    # what the replay buffer keeps of each transition: "all" its keys, or "update_keys" only those
+    # the update phases read (the losses' in_keys): fewer leaves to write and to sample
+    store: str = "all"
     progress: bool = True
     save_buffer: bool = True  # checkpoints carry the replay buffer, so a run can resume
     eval_critic: bool = False  # also log the critic's error against Monte-Carlo returns
@@ -78,6 +82,8 @@ class TrainerConfig:
             raise ValueError(f"collector must be one of {COLLECTORS}, got {self.collector!r}")
         if self.collector == "direct" and self.frames_per_batch != 1:
             raise ValueError("collector='direct' steps one frame at a time (frames_per_batch=1)")
+        if self.store not in STORES:
+            raise ValueError(f"store must be one of {STORES}, got {self.store!r}")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.checkpoint_every is not None and self.checkpoint_every <= 0:
@@ -103,7 +109,8 @@ class DirectStepper:
     """What the Collector yields with ``frames_per_batch=1`` (one transition per iteration,
     random actions for the first ``random_frames``, the policy in RANDOM exploration mode after),
     stepping the env in the caller's loop: no per-step collector bookkeeping. Transitions hold
-    the env's keys and the action (not the policy's intermediate outputs such as loc/scale)."""
+    the env's keys and the action (not the policy's intermediate outputs such as loc/scale);
+    each is unbatched (batch size ``[]``, where the Collector's has ``[1]``)."""
 
     def __init__(self, env: EnvBase, policy: Callable, total_frames: int, random_frames: int = 0):
         if tuple(env.batch_size):
@@ -120,8 +127,7 @@ class DirectStepper:
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
                 td = self.env.rand_action(td) if frame < self.random_frames else self.policy(td)
                 data, td = self.env.step_and_maybe_reset(td)
-                data = data.select(*self.keys)
-            yield data.unsqueeze(-1) if not data.batch_dims else data
+            yield data.select(*self.keys)
 
     def update_policy_weights_(self) -> None:  # the policy is the trained module itself
         pass
@@ -137,7 +143,8 @@ class Trainer:
                  phases: Sequence[tuple[str, Phase]] | None = None,
                  extra_eval_rewards: Mapping[str, Callable] | None = None,
                  extra_state: Mapping[str, object] | None = None,
-                 checkpoint_meta: Mapping | None = None):
+                 checkpoint_meta: Mapping | None = None,
+                 update_keys: Sequence[NestedKey] = ()):
         algorithm = agent.config.algorithm if agent.config is not None else None
         if cfg.eval_critic and algorithm not in ("td3", "ddpg"):
             # SAC's soft Q includes the entropy bonus of its stochastic policy: it is not the
@@ -155,6 +162,15 @@ class Trainer:
             ("agent", lambda: agent.update(self.replay_buffer.sample()))]
         self.extra_eval_rewards = extra_eval_rewards
         self.extra_state = dict(extra_state or {})
+        # store="update_keys": what the agent's loss (and its critic-target augmenter) reads,
+        # and ``update_keys``, what the other phases read from the buffer (e.g. D's policy
+        # batch); a loss' optional keys (TorchRL's priority_weight) are kept where present
+        self.store_keys = None
+        if cfg.store == "update_keys":
+            augmenter = agent.critic_target_augmenter
+            keys = [*agent.loss.in_keys, *(augmenter.in_keys if augmenter is not None else ()),
+                    *update_keys]
+            self.store_keys = list(dict.fromkeys(unravel_key(k) for k in keys))
         self.checkpoint_meta = dict(checkpoint_meta or {})
         self.env_steps = 0
         self.episodes = 0
@@ -327,8 +343,12 @@ class Trainer:
         last_eval = float("nan")
         try:
             for data in collector:
-                data = data.reshape(-1)
-                self.replay_buffer.extend(data)
+                stored = data if self.store_keys is None else data.select(*self.store_keys, strict=False)
+                if data.batch_dims:
+                    data = data.reshape(-1)
+                    self.replay_buffer.extend(stored.reshape(-1))
+                else:  # the direct stepper's one unbatched transition
+                    self.replay_buffer.add(stored)
                 self.env_steps += data.numel()
                 self.episodes += int(data["next", "done"].sum())
                 n = self._updates_due(data)

@@ -15,7 +15,9 @@ Adam, TorchRL SACLoss), each speed lever alone (``direct``, ``fused``, ``compile
 fused + FastSACLoss) and ``fast_bf16`` / ``fast_compile`` / ``fast_dcompile`` (the
 discriminator's update compiled); ``fast_manual`` (+ FastSACLoss' hand-derived gradients),
 ``fast_all_manual`` (+ D's too: the recipes' defaults), ``fast_all_manual_bf16`` and
-``fast_all_manual_compile`` / ``fast_all_manual_bf16_compile`` (the written-out updates compiled). Each (loop, setting) is built once,
+``fast_all_manual_compile`` / ``fast_all_manual_bf16_compile`` (the written-out updates compiled);
+``fast_all_manual_store`` (+ a buffer of only the keys the updates read: the recipes' defaults)
+and ``fast_all_manual_store_bf16_compile``. Each (loop, setting) is built once,
 warmed up (random steps, then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
 ``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
@@ -42,6 +44,7 @@ LEVERS = {
     "dcompile": {"discriminator.compile": True},  # compiled D update (AIRL / DAC loops only)
     "manual": {"agent.backward": "manual"},  # FastSACLoss' hand-derived gradients (SAC generators)
     "dmanual": {"discriminator.backward": "manual"},  # D's hand-derived gradients (AIRL / DAC)
+    "store": {"trainer.store": "update_keys"},  # the buffer keeps only the keys the updates read
 }
 # the levers that keep the plain path's transitions and updates, then bf16 / compile on top
 LEVERS["fast"] = {**LEVERS["direct"], **LEVERS["fused"], **LEVERS["sac_loss"]}
@@ -56,6 +59,10 @@ LEVERS["fast_all_manual_bf16"] = {**LEVERS["fast_all_manual"], **LEVERS["bf16"]}
 LEVERS["fast_all_manual_compile"] = {**LEVERS["fast_all_manual"], **LEVERS["compile"],
                                      **LEVERS["dcompile"]}
 LEVERS["fast_all_manual_bf16_compile"] = {**LEVERS["fast_all_manual_compile"], **LEVERS["bf16"]}
+# + the lean buffer: the recipes' defaults, then with bf16 and compile on top
+LEVERS["fast_all_manual_store"] = {**LEVERS["fast_all_manual"], **LEVERS["store"]}
+LEVERS["fast_all_manual_store_bf16_compile"] = {**LEVERS["fast_all_manual_bf16_compile"],
+                                                **LEVERS["store"]}
 LOOPS = ("sac", "airl", "dac_td3", "sb3_sac")
 
 
@@ -66,7 +73,7 @@ def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int)
               "trainer.save_buffer=false", "logger.wandb=false", f"threads={threads}",
               # the plain baseline, whatever the configs' defaults; the levers override it
               "agent.fused_optimizer=false", "trainer.collector=torchrl",
-              "agent.sac_loss=torchrl", "agent.backward=autograd"]
+              "agent.sac_loss=torchrl", "agent.backward=autograd", "trainer.store=all"]
     if loop == "sac":
         name, extra = "experts", ["agent.lr=3e-4", "agent.actor_every=1", "agent.learn_alpha=true"]
     elif loop == "airl":

@@ -456,3 +456,81 @@ def test_compiled_discriminator_update_gives_the_eager_losses_and_parameters(eag
         for k in ("loss_discriminator", "loss_gradient_penalty", "d_expert", "d_policy"):
             assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-5), (k, a[k], b[k])
     assert d_eager.norm() > 0 and (d_compiled - d_eager).norm() <= 1e-3 * d_eager.norm()
+
+
+@pytest.mark.parametrize("algorithm", ["sac", "td3"])
+def test_foreach_soft_update_is_torchrls_soft_update_to_the_bit(algorithm):
+    from torchrl.objectives import SoftUpdate
+
+    from airl_torchrl.objectives import ForeachSoftUpdate
+
+    agent, _ = _agent_and_batch(algorithm=algorithm)
+    assert isinstance(agent.target_updater, ForeachSoftUpdate)
+    twin = copy.deepcopy(agent.loss)
+    reference = SoftUpdate(twin, tau=agent.config.tau)
+    with torch.no_grad():  # the sources away from their targets, the same in both
+        for p, q in zip(agent.loss.parameters(), twin.parameters()):
+            p.add_(torch.randn_like(p))
+            q.copy_(p)
+    for _ in range(3):
+        agent.target_updater.step()
+        reference.step()
+    state, ref = agent.loss.state_dict(), twin.state_dict()
+    targets = [k for k in state if k.startswith("target_")]
+    assert targets
+    for k in targets:
+        assert torch.equal(state[k], ref[k]), k
+    # the targets moved toward the sources, not onto them
+    assert any(not torch.equal(state[k], state[k[len("target_"):]]) for k in targets)
+    with pytest.raises(Exception, match="initialized"):
+        fresh = ForeachSoftUpdate(copy.deepcopy(agent.loss), tau=0.005)
+        fresh.initialized = False
+        fresh.step()
+
+
+def test_storing_update_keys_keeps_only_what_the_updates_read(tmp_path):
+    from airl_torchrl.trainer import Trainer, TrainerConfig
+
+    def run(store, sub):
+        torch.manual_seed(0)
+        env, eval_env = make_env("Pendulum-v1", seed=0), make_env("Pendulum-v1", seed=1)
+        agent = make_agent(env, AgentConfig(hidden=(16, 16), sac_loss="fast"))
+        cfg = TrainerConfig(total_steps=150, warmup_steps=100, batch_size=32, eval_every=150,
+                            eval_episodes=1, progress=False, collector="direct",
+                            save_buffer=False, store=store)
+        trainer = Trainer(cfg, env, eval_env, agent, tmp_path / sub)
+        trainer.train()
+        return trainer
+
+    lean, full = run("update_keys", "lean"), run("all", "full")
+    stored = set(lean.replay_buffer.storage._storage.keys(True, True)) - {"index"}
+    assert stored == {"observation", "action", ("next", "observation"), ("next", "reward"),
+                      ("next", "done"), ("next", "terminated")}
+    assert ("next", "step_count") in full.replay_buffer.storage._storage.keys(True, True)
+    n = len(full.replay_buffer)
+    assert len(lean.replay_buffer) == n == 150
+    for key in stored:  # the same transitions, the same updates
+        assert torch.equal(lean.replay_buffer.storage[:n][key], full.replay_buffer.storage[:n][key]), key
+    for a, b in zip(lean.agent.loss.parameters(), full.agent.loss.parameters()):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="store must be one of"):
+        TrainerConfig(store="some")
+
+
+def test_imitation_stores_what_the_discriminator_reads_too(tmp_path):
+    from airl_torchrl.cli import compose
+    from airl_torchrl.imitation import build_imitation_run
+
+    cfg = compose("off_policy_airl", ["env.id=PointMazeLeft-v0", "trainer.store=update_keys",
+                                      "trainer.total_steps=120", "trainer.warmup_steps=100",
+                                      "trainer.batch_size=16", "discriminator.batch_size=16",
+                                      "trainer.eval_every=120", "trainer.eval_episodes=1",
+                                      "trainer.progress=false", "trainer.save_buffer=false",
+                                      "logger.wandb=false", "agent.hidden=[16,16]",
+                                      "discriminator.hidden=[8,8]", "demos.n_trajectories=2"])
+    trainer = build_imitation_run(cfg, 0, tmp_path)
+    trainer.train()
+    assert trainer.phases[0][1].updates == 100  # D trained on its policy batches (one 100-step episode)
+    stored = set(trainer.replay_buffer.storage._storage.keys(True, True)) - {"index"}
+    assert {"observation", "action", ("next", "observation"), ("next", "terminated")} <= stored
+    assert ("next", "step_count") not in stored

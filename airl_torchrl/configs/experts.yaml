@@ -49,6 +49,7 @@ trainer:
   log_every: 1000
   frames_per_batch: 1
   collector: direct      # direct (step the env in the loop: the Collector's transitions, 1.1x faster) | torchrl (a TorchRL Collector)
+  store: update_keys     # update_keys (the buffer keeps what the losses read) | all (every key of a transition)
   progress: true
   save_buffer: true     # checkpoints carry the replay buffer (needed to resume)
 seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
