@@ -34,6 +34,7 @@ from airl_torchrl.modules.networks import (
 )
 from airl_torchrl.objectives.targets import ForeachSoftUpdate
 from airl_torchrl.optim import (
+    adam_groups,
     check_guardable,
     guarded_adam_step,
     guarded_lerp_,
@@ -254,13 +255,13 @@ class OffPolicyAgent(nn.Module):
         return losses.detach()
 
     def _guarded_update_eager(self, batch: TensorDictBase, keys: tuple[str, ...],
-                              due: tuple[str, ...], lrs: list[torch.Tensor],
+                              groups: list[tuple], lrs: list[torch.Tensor],
                               targets: list[torch.Tensor], sources: list[torch.Tensor]):
-        """The losses, their gradients, Adam's step of the ``due`` groups and the soft target
-        update (``targets`` empty: not due), applied only if all is finite (airl_torchrl.optim)."""
+        """The losses, their gradients, Adam's step of the due optimizers' ``groups`` and the
+        soft target update (``targets`` empty: not due), applied only if all is finite
+        (airl_torchrl.optim)."""
         losses = self._forward_backward_eager(batch, keys)
-        optimizers = [g.optimizer for g in self.groups if g.name in due]
-        ok = guarded_adam_step(optimizers, lrs, [losses[k] for k in keys])
+        ok = guarded_adam_step(groups, lrs, [losses[k] for k in keys])
         guarded_lerp_(targets, sources, self.target_updater.tau, ok)
         return losses, ok
 
@@ -288,10 +289,11 @@ class OffPolicyAgent(nn.Module):
             g.optimizer.zero_grad(set_to_none=True)
         targets_due = self.num_updates % self.target_every == 0
         if self._guarded_update is not None:  # one graph, one host sync
-            for g in due:
-                init_adam_state(g.optimizer)
+            optimizers = [g.optimizer for g in due]
+            for optimizer in optimizers:
+                init_adam_state(optimizer)
             losses, ok = self._guarded_update(
-                batch, keys, tuple(g.name for g in due), lr_tensors([g.optimizer for g in due]),
+                batch, keys, adam_groups(optimizers), lr_tensors(optimizers),
                 *(self.target_updater.pairs() if targets_due else ([], [])))
             if not bool(ok):  # nothing was applied: name what is not finite
                 self._check_losses_and_grads(losses, keys, due, name, step)

@@ -32,7 +32,13 @@ from airl_torchrl.guard import (
 from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss, FastSACLoss
-from airl_torchrl.optim import check_guardable, guarded_adam_step, init_adam_state, lr_tensors
+from airl_torchrl.optim import (
+    adam_groups,
+    check_guardable,
+    guarded_adam_step,
+    init_adam_state,
+    lr_tensors,
+)
 from airl_torchrl.trainer import Trainer, make_replay_buffer
 from airl_torchrl.transforms import (AbsorbingState, DemoStartStates, LearnedReward,
                                      wrap_absorbing_demonstrations)
@@ -203,10 +209,10 @@ class DiscriminatorUpdate:
         (out["loss_discriminator"] + out["loss_gradient_penalty"]).backward()
         return out.detach()
 
-    def _guarded_step_eager(self, batch: TensorDict, lrs: list[torch.Tensor]):
+    def _guarded_step_eager(self, batch: TensorDict, groups: list[tuple], lrs: list[torch.Tensor]):
         """The written-out gradients and Adam's step, applied only if all is finite."""
         out = self.loss.forward_backward(batch)
-        ok = guarded_adam_step([self.optimizer], lrs,
+        ok = guarded_adam_step(groups, lrs,
                                [out["loss_discriminator"], out["loss_gradient_penalty"]])
         return out, ok
 
@@ -239,7 +245,8 @@ class DiscriminatorUpdate:
         params = optimizer_params(self.optimizer)
         if self._guarded_step is not None:  # one graph, one host sync
             init_adam_state(self.optimizer)
-            out, ok = self._guarded_step(batch, lr_tensors([self.optimizer]))
+            out, ok = self._guarded_step(batch, adam_groups([self.optimizer]),
+                                         lr_tensors([self.optimizer]))
             if not bool(ok):  # nothing was applied: name what is not finite
                 self._check_losses_and_grads(out, params, name, step)
                 raise DivergenceError("parameter of discriminator after the step", name, step)

@@ -54,32 +54,46 @@ def lr_tensors(optimizers: Sequence[torch.optim.Optimizer]) -> list[Tensor]:
     return [torch.tensor(float(o.param_groups[0]["lr"])) for o in optimizers]
 
 
-def guarded_adam_step(optimizers: Sequence[torch.optim.Optimizer], lrs: Sequence[Tensor],
+def adam_groups(optimizers: Sequence[torch.optim.Optimizer]) -> list[tuple]:
+    """What :func:`guarded_adam_step` reads of each optimizer, gathered outside the graph (the
+    graph then guards on tensors and constant betas / eps, not on the optimizers' dicts, whose
+    changing ``lr`` would recompile it): (params, steps, exp_avgs, exp_avg_sqs, beta1, beta2,
+    eps). Call :func:`init_adam_state` first."""
+    out = []
+    for optimizer in optimizers:
+        group = optimizer.param_groups[0]
+        params = list(group["params"])
+        states = [optimizer.state[p] for p in params]
+        out.append((params, [s["step"] for s in states], [s["exp_avg"] for s in states],
+                    [s["exp_avg_sq"] for s in states], *group["betas"], group["eps"]))
+    return out
+
+
+def guarded_adam_step(groups: Sequence[tuple], lrs: Sequence[Tensor],
                       checked: Sequence[Tensor]) -> Tensor:
-    """One Adam step of each optimizer (learning rates ``lrs`` from :func:`lr_tensors`), applied only where ``checked`` (the losses), every gradient and every
-    new parameter are finite. Returns that flag (0-dim bool). Call it under ``torch.compile``
-    after :func:`init_adam_state`; parameters without a gradient are left alone."""
+    """One Adam step of each of :func:`adam_groups`' groups (learning rates ``lrs`` from
+    :func:`lr_tensors`), applied only where ``checked`` (the losses), every gradient and every
+    new parameter are finite. Returns that flag (0-dim bool). Meant to run under
+    ``torch.compile``; eagerly it gives the same numbers. Parameters without a gradient are
+    left alone."""
     ok = torch.stack([torch.isfinite(x).all() for x in checked]).all()
-    steps = []
-    for optimizer, lr in zip(optimizers, lrs):
-        for group in optimizer.param_groups:
-            beta1, beta2 = group["betas"]
-            for p in group["params"]:
-                if p.grad is None:
-                    continue
-                state, g = optimizer.state[p], p.grad
-                step = state["step"] + 1
-                exp_avg = torch.lerp(state["exp_avg"], g, 1 - beta1)
-                exp_avg_sq = state["exp_avg_sq"] * beta2 + (1 - beta2) * g * g
-                bias_correction1 = 1 - beta1 ** step
-                bias_correction2_sqrt = (1 - beta2 ** step).sqrt()
-                denom = exp_avg_sq.sqrt() / bias_correction2_sqrt + group["eps"]
-                new_p = p - (lr / bias_correction1) * exp_avg / denom
-                ok = ok & torch.isfinite(g).all() & torch.isfinite(new_p).all()
-                steps.append(((p, state["step"], state["exp_avg"], state["exp_avg_sq"]),
-                              (new_p, step, exp_avg, exp_avg_sq)))
+    updates = []
+    for (params, steps, exp_avgs, exp_avg_sqs, beta1, beta2, eps), lr in zip(groups, lrs):
+        for p, step_t, m, v in zip(params, steps, exp_avgs, exp_avg_sqs):
+            g = p.grad
+            if g is None:  # no gradient: left alone, as torch.optim does
+                continue
+            step = step_t + 1
+            exp_avg = torch.lerp(m, g, 1 - beta1)
+            exp_avg_sq = v * beta2 + (1 - beta2) * g * g
+            bias_correction1 = 1 - beta1 ** step
+            bias_correction2_sqrt = (1 - beta2 ** step).sqrt()
+            denom = exp_avg_sq.sqrt() / bias_correction2_sqrt + eps
+            new_p = p - (lr / bias_correction1) * exp_avg / denom
+            ok = ok & torch.isfinite(g).all() & torch.isfinite(new_p).all()
+            updates.append(((p, step_t, m, v), (new_p, step, exp_avg, exp_avg_sq)))
     with torch.no_grad():
-        for olds, news in steps:
+        for olds, news in updates:
             for old, new in zip(olds, news):
                 old.copy_(torch.where(ok, new, old))
     return ok
@@ -94,4 +108,5 @@ def guarded_lerp_(targets: Sequence[Tensor], sources: Sequence[Tensor], weight: 
             t.lerp_(s, w)
 
 
-__all__ = ["check_guardable", "init_adam_state", "lr_tensors", "guarded_adam_step", "guarded_lerp_"]
+__all__ = ["check_guardable", "init_adam_state", "lr_tensors", "adam_groups", "guarded_adam_step",
+           "guarded_lerp_"]

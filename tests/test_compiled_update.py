@@ -7,6 +7,7 @@ import torch
 
 from airl_torchrl.guard import DivergenceError
 from airl_torchrl.optim import (
+    adam_groups,
     check_guardable,
     guarded_adam_step,
     guarded_lerp_,
@@ -46,7 +47,7 @@ def test_guarded_adam_step_is_torchs_adam(fused):
         _set_grads(net, x)
         _set_grads(twin, x)
         init_adam_state(opt)
-        ok = guarded_adam_step([opt], lr_tensors([opt]), [torch.tensor(1.0)])
+        ok = guarded_adam_step(adam_groups([opt]), lr_tensors([opt]), [torch.tensor(1.0)])
         ref.step()
         assert bool(ok)
     for a, b in zip(_state(opt), _state(ref)):
@@ -60,7 +61,7 @@ def test_guarded_adam_step_applies_nothing_when_anything_is_not_finite(bad):
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     _set_grads(net, xs[0])
     init_adam_state(opt)
-    guarded_adam_step([opt], lr_tensors([opt]), [torch.tensor(0.5)])  # one good step first
+    guarded_adam_step(adam_groups([opt]), lr_tensors([opt]), [torch.tensor(0.5)])  # one good step first
     before = _state(opt)
     _set_grads(net, xs[1])
     checked, lrs = [torch.tensor(0.5)], lr_tensors([opt])
@@ -70,7 +71,7 @@ def test_guarded_adam_step_applies_nothing_when_anything_is_not_finite(bad):
         net[2].bias.grad[0] = float("inf")
     else:
         lrs = [torch.tensor(float("inf"))]
-    ok = guarded_adam_step([opt], lrs, checked)
+    ok = guarded_adam_step(adam_groups([opt]), lrs, checked)
     assert not bool(ok)
     for a, b in zip(_state(opt), before):
         assert torch.equal(a, b)
@@ -123,3 +124,20 @@ def test_compiled_agent_update_matches_eager_and_refuses_a_non_finite_batch(eage
     for a, b in zip(_everything(compiled), before):  # nothing applied
         assert torch.equal(a, b)
     assert compiled.num_updates == 3
+
+
+def test_compiled_update_does_not_recompile_under_lr_and_entropy_schedules(eager_rng):
+    """The learning rate enters the graph as a tensor and the target entropy as a buffer: a
+    schedule changes numbers, not the graph."""
+    import torch._dynamo.config as dynamo_config
+
+    agent, batches = _agent_and_batch(sac_loss="fast", backward="manual", compile=True,
+                                      lr_final=1e-5, lr_anneal=(1, 6),
+                                      target_entropy_final=-3.0, target_entropy_anneal=(1, 6))
+    agent.update(batches[0].clone())  # compiles
+    lrs = []
+    with dynamo_config.patch(error_on_recompile=True):
+        for i in range(5):
+            agent.update(batches[i % 3].clone())
+            lrs.append(agent.groups[0].optimizer.param_groups[0]["lr"])
+    assert len(set(lrs)) == 5 and min(lrs) < 1e-4  # the schedule did move

@@ -1,0 +1,194 @@
+"""Where an env step's time goes in the training loops (docs/performance.md, thirteenth session).
+
+    python recipes/profile_step.py loop sac fast_all_manual_store_bf16_compile
+    python recipes/profile_step.py parts sac fast_all_manual_store_bf16_compile
+    python recipes/profile_step.py profile airl fast_all_manual_store_bf16_compile
+    python recipes/profile_step.py pair airl fast_all_manual_store_bf16_compile
+
+Each builds the loop of ``recipes/bench_loops.py`` (Hopper-v5, batch 256, 256x256 networks),
+runs 1,000 random steps and 100 updates (compiling where compiling), then:
+  loop     times the trainer's env iterator, buffer writes and each update phase over 3 x 500
+           steps (ms per env step; "rest": the loop's own bookkeeping)
+  parts    ms per call of the pieces: sampling, the update, the env step with the policy, the
+           buffer's add, D's phase (AIRL / DAC loops)
+  profile  torch.profiler's table of 100 agent updates (and, for AIRL / DAC, 100 D updates)
+           on pre-sampled batches
+  pair     D's and the SAC update one after the other (2 threads) against at once in two
+           threads (1 torch thread each): the compiled kernels hold the GIL
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_loops import LEVERS, LOOPS, build_trainer  # noqa: E402
+
+
+def per_call_ms(f, n: int = 300, warmup: int = 20) -> float:
+    for _ in range(warmup):
+        f()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        f()
+    return (time.perf_counter() - t0) / n * 1e3
+
+
+def d_batch(update) -> TensorDict:
+    """A batch as DiscriminatorUpdate samples it."""
+    return TensorDict({"expert": update.expert_buffer.sample(update.batch_size),
+                       "policy": update.policy_buffer.storage[update.policy_indices()]}, [])
+
+
+def time_loop(trainer, repeats: int = 3, steps: int = 500) -> None:
+    import airl_torchrl.trainer as T
+
+    acc = collections.Counter()
+
+    def timed(name, f):
+        def wrapper(*args, **kwargs):
+            t0 = time.perf_counter()
+            out = f(*args, **kwargs)
+            acc[name] += time.perf_counter() - t0
+            return out
+        return wrapper
+
+    trainer.replay_buffer.add = timed("store", trainer.replay_buffer.add)
+    trainer.phases = [(name, timed(name, phase)) for name, phase in trainer.phases]
+    iterate = T.DirectStepper.__iter__
+
+    def timed_iter(self):
+        frames = iterate(self)
+        while True:
+            t0 = time.perf_counter()
+            try:
+                data = next(frames)
+            except StopIteration:
+                return
+            acc["env"] += time.perf_counter() - t0
+            yield data
+
+    T.DirectStepper.__iter__ = timed_iter
+    for _ in range(repeats):
+        acc.clear()
+        trainer.cfg.total_steps = trainer.env_steps + steps
+        t0 = time.perf_counter()
+        trainer.train()
+        total = time.perf_counter() - t0
+        parts = "  ".join(f"{k} {v / steps * 1e3:.2f}" for k, v in acc.items())
+        print(f"{trainer.steps_per_second:.1f} env steps/s; ms per env step: {total / steps * 1e3:.2f} = "
+              f"{parts}  rest {(total - sum(acc.values())) / steps * 1e3:.2f}", flush=True)
+    T.DirectStepper.__iter__ = iterate
+
+
+def time_parts(trainer) -> None:
+    agent, rb = trainer.agent, trainer.replay_buffer
+    rows = {"sample": rb.sample, "update (sample + agent.update)": lambda: agent.update(rb.sample())}
+    td = {"td": trainer.env.reset()}
+    policy = agent.fast_policy_explore or agent.policy_explore
+
+    def env_step():
+        with torch.no_grad():
+            _, td["td"] = trainer.env.step_and_maybe_reset(policy(td["td"]))
+
+    rows["env step with the policy"] = env_step
+    one = rb.storage[0]
+    rows["buffer add (one transition)"] = lambda: rb.add(one)
+    if len(trainer.phases) > 1:
+        update = trainer.phases[0][1]
+        rows["D sample"] = lambda: d_batch(update)
+        rows["D phase"] = update
+    for name, f in rows.items():
+        print(f"{name:34s} {per_call_ms(f):.3f} ms", flush=True)
+
+
+def profile(trainer, calls: int = 100) -> None:
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    agent, rb = trainer.agent, trainer.replay_buffer
+    runs = {"agent update": (agent.update, [rb.sample() for _ in range(calls + 20)])}
+    if len(trainer.phases) > 1:
+        update = trainer.phases[0][1]
+        runs["D forward + backward"] = (update._forward_backward,
+                                        [d_batch(update) for _ in range(calls + 20)])
+    for name, (f, batches) in runs.items():
+        for b in batches[:20]:
+            f(b)
+        with torch_profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+            for b in batches[20:]:
+                f(b)
+        print(f"--- {name}, {calls} calls")
+        print(prof.key_averages(group_by_input_shape=True).table(sort_by="self_cpu_time_total",
+                                                                 row_limit=25))
+
+
+def pair(trainer, threads: int, calls: int = 200) -> None:
+    if len(trainer.phases) < 2:
+        raise SystemExit("pair needs a loop with a discriminator (airl, dac_td3)")
+    agent, update = trainer.agent, trainer.phases[0][1]
+    keys = tuple(k for g in agent.groups for k in g.loss_keys)
+    sac_batches = [trainer.replay_buffer.sample() for _ in range(calls)]
+    d_batches = [d_batch(update) for _ in range(calls)]
+
+    def d_grads(i):
+        update.optimizer.zero_grad(set_to_none=True)
+        update._forward_backward(d_batches[i])
+
+    def sac_grads(i):
+        for g in agent.groups:
+            g.optimizer.zero_grad(set_to_none=True)
+        agent._forward_backward(sac_batches[i], keys)
+
+    pool = ThreadPoolExecutor(1)
+
+    def both_at_once(i):
+        pending = pool.submit(d_grads, i)
+        sac_grads(i)
+        pending.result()
+
+    def timed(f, n_threads):
+        torch.set_num_threads(n_threads)
+        for i in range(20):
+            f(i)
+        t0 = time.perf_counter()
+        for i in range(calls):
+            f(i)
+        return (time.perf_counter() - t0) / calls * 1e3
+
+    for _ in range(2):
+        print(f"D alone {timed(d_grads, threads):.2f} ms, SAC alone {timed(sac_grads, threads):.2f} ms, "
+              f"one after the other {timed(lambda i: (d_grads(i), sac_grads(i)), threads):.2f} ms, "
+              f"at once (1 thread each) {timed(both_at_once, 1):.2f} ms", flush=True)
+    torch.set_num_threads(threads)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("what", choices=("loop", "parts", "profile", "pair"))
+    p.add_argument("loop", choices=[lp for lp in LOOPS if lp != "sb3_sac"])
+    p.add_argument("setting", choices=list(LEVERS))
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = build_trainer(args.loop, "Hopper-v5", args.setting, 1000, args.threads, tmp)
+        if args.what == "loop" and trainer.cfg.collector != "direct":
+            raise SystemExit("loop times the direct stepper: use a setting with trainer.collector=direct")
+        trainer.cfg.total_steps = 1100  # random steps, then updates that compile
+        trainer.train()
+        {"loop": time_loop, "parts": time_parts, "profile": profile,
+         "pair": lambda t: pair(t, args.threads)}[args.what](trainer)
+        trainer.logger.close()
+
+
+if __name__ == "__main__":
+    main()
