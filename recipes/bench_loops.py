@@ -131,7 +131,7 @@ def time_sb3(env_id, steps, warmup, repeats, threads):
 def peak_memory(env_id: str, buffer_transitions: int, threads: int) -> dict:
     """Peak RSS of a SAC run whose replay buffer holds ``buffer_transitions`` real transitions."""
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = build_trainer("sac", env_id, "fast", 1000, threads, tmp)
+        trainer = build_trainer("sac", env_id, "fast_all_manual_store", 1000, threads, tmp)  # the defaults
         from airl_torchrl.trainer import make_replay_buffer
 
         # the default update phase samples from trainer.replay_buffer when it runs

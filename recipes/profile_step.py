@@ -12,7 +12,7 @@ runs 1,000 random steps and 100 updates (compiling where compiling), then:
   parts    ms per call of the pieces: sampling, the update, the env step with the policy, the
            buffer's add, D's phase (AIRL / DAC loops)
   profile  torch.profiler's table of 100 agent updates (and, for AIRL / DAC, 100 D updates)
-           on pre-sampled batches
+           on pre-sampled batches (``--kernels``: inductor's kernels by name)
   pair     D's and the SAC update one after the other (2 threads) against at once in two
            threads (1 torch thread each): the compiled kernels hold the GIL
 """
@@ -177,7 +177,13 @@ def main() -> None:
     p.add_argument("loop", choices=[lp for lp in LOOPS if lp != "sb3_sac"])
     p.add_argument("setting", choices=list(LEVERS))
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--kernels", action="store_true",
+                   help="profile: name inductor's generated kernels in the table (else one row per graph)")
     args = p.parse_args()
+    if args.kernels:
+        import torch._inductor.config as inductor_config
+
+        inductor_config.cpp.enable_kernel_profile = True
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         trainer = build_trainer(args.loop, "Hopper-v5", args.setting, 1000, args.threads, tmp)
