@@ -2,8 +2,12 @@
 
 An :class:`OffPolicyAgent` holds a TorchRL loss, its optimizers (one per parameter group, each
 with its own update period: TD3's delayed actor), a :class:`~torchrl.objectives.SoftUpdate` for
-the target networks (its one-kernel form, :class:`~airl_torchrl.objectives.targets.ForeachSoftUpdate`), an exploration policy for data collection and a deterministic one for
-evaluation. :func:`make_agent` builds one from a config; every recipe uses it.
+the target networks (its one-kernel form,
+:class:`~airl_torchrl.objectives.targets.ForeachSoftUpdate`), an exploration policy for data
+collection and a deterministic one for evaluation. :func:`make_agent` builds one from a
+config; every recipe uses it. With ``compile`` and the written-out gradients, an update is one
+graph: losses, gradients, Adam's step behind the divergence guard, targets
+(:mod:`airl_torchrl.optim`).
 """
 from __future__ import annotations
 
@@ -17,14 +21,8 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss, ValueEstimators
 
-from airl_torchrl.guard import (
-    DivergenceError,
-    check_all_finite,
-    check_finite,
-    grad_norm,
-    norm_of,
-    optimizer_params,
-)
+from airl_torchrl.guard import check_all_finite, check_finite, norm_of, optimizer_params
+from airl_torchrl.guard import check_losses_and_grads, raise_unapplied
 from airl_torchrl.modules.networks import (
     ObsNorm,
     make_deterministic_actor,
@@ -33,14 +31,7 @@ from airl_torchrl.modules.networks import (
     make_tanh_gaussian_actor,
 )
 from airl_torchrl.objectives.targets import ForeachSoftUpdate
-from airl_torchrl.optim import (
-    adam_groups,
-    check_guardable,
-    guarded_adam_step,
-    guarded_lerp_,
-    init_adam_state,
-    lr_tensors,
-)
+from airl_torchrl.optim import adam_inputs, check_guardable, guarded_adam_step, guarded_lerp_
 from airl_torchrl.transforms.absorbing import has_absorbing_state
 
 ALGORITHMS = ("sac", "td3", "ddpg")
@@ -289,21 +280,16 @@ class OffPolicyAgent(nn.Module):
             g.optimizer.zero_grad(set_to_none=True)
         targets_due = self.num_updates % self.target_every == 0
         if self._guarded_update is not None:  # one graph, one host sync
-            optimizers = [g.optimizer for g in due]
-            for optimizer in optimizers:
-                init_adam_state(optimizer)
             losses, ok = self._guarded_update(
-                batch, keys, adam_groups(optimizers), lr_tensors(optimizers),
+                batch, keys, *adam_inputs([g.optimizer for g in due]),
                 *(self.target_updater.pairs() if targets_due else ([], [])))
             if not bool(ok):  # nothing was applied: name what is not finite
-                self._check_losses_and_grads(losses, keys, due, name, step)
-                raise DivergenceError(f"parameter of {'/'.join(g.name for g in due)} after the "
-                                      f"step", name, step, state_is_good=True)
+                raise_unapplied({k: losses[k] for k in keys}, self._params_of(due), name, step)
             self.num_updates += 1
             return losses.update(aux) if aux is not None else losses
         losses = self._forward_backward(batch, keys)
         # one host sync for all losses and gradient norms, one for all parameters
-        self._check_losses_and_grads(losses, keys, due, name, step)
+        check_losses_and_grads({k: losses[k] for k in keys}, self._params_of(due), name, step)
         for g in due:
             g.optimizer.step()
         check_all_finite({f"parameter of {g.name}": norm_of(optimizer_params(g.optimizer))
@@ -314,10 +300,8 @@ class OffPolicyAgent(nn.Module):
         return losses.update(aux) if aux is not None else losses
 
     @staticmethod
-    def _check_losses_and_grads(losses, keys, due, name: str, step: int) -> None:
-        check_all_finite({**{key: losses[key] for key in keys},
-                          **{f"gradient norm of {g.name}": grad_norm(optimizer_params(g.optimizer))
-                             for g in due}}, name, step)
+    def _params_of(groups) -> dict:
+        return {g.name: optimizer_params(g.optimizer) for g in groups}
 
     def scheduled_target_entropy(self) -> float:
         """The target entropy of the schedule at the current update (linear from begin to end)."""

@@ -3,7 +3,7 @@ error naming the quantity, the loss module and the update, before the bad step i
 where that is possible (rewards, losses, gradients), so the state saved is the last good one."""
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Iterable, Mapping, Sequence
 
 import torch
 
@@ -61,3 +61,21 @@ def norm_of(tensors: Iterable[torch.Tensor]) -> torch.Tensor:
 
 def optimizer_params(optimizer: torch.optim.Optimizer) -> list[torch.Tensor]:
     return [p for group in optimizer.param_groups for p in group["params"]]
+
+
+def check_losses_and_grads(losses: Mapping[str, torch.Tensor],
+                           params_of: Mapping[str, Sequence[torch.Tensor]], module: str,
+                           update: int) -> None:
+    """Every loss and the gradient norm of each named parameter group, with one host sync (the
+    check before an optimizer step)."""
+    check_all_finite({**losses, **{f"gradient norm of {name}": grad_norm(params)
+                                   for name, params in params_of.items()}}, module, update)
+
+
+def raise_unapplied(losses: Mapping[str, torch.Tensor],
+                    params_of: Mapping[str, Sequence[torch.Tensor]], module: str,
+                    update: int) -> None:
+    """After a guarded step that applied nothing (airl_torchrl.optim): raise naming the first
+    non-finite loss or gradient, else the new parameters. The state is still good."""
+    check_losses_and_grads(losses, params_of, module, update)
+    raise DivergenceError(f"parameter of {'/'.join(params_of)} after the step", module, update)

@@ -21,30 +21,19 @@ from airl_torchrl.agents import save_policy, set_fused
 from airl_torchrl.artifacts import demos_path
 from airl_torchrl.data import Demonstrations, load_demonstrations
 from airl_torchrl.envs import make_env
-from airl_torchrl.guard import (
-    DivergenceError,
-    check_all_finite,
-    check_finite,
-    grad_norm,
-    norm_of,
-    optimizer_params,
-)
+from airl_torchrl.guard import check_finite, check_losses_and_grads, norm_of, optimizer_params
+from airl_torchrl.guard import raise_unapplied
 from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss, FastSACLoss
-from airl_torchrl.optim import (
-    adam_groups,
-    check_guardable,
-    guarded_adam_step,
-    init_adam_state,
-    lr_tensors,
-)
+from airl_torchrl.optim import adam_inputs, check_guardable, guarded_adam_step
 from airl_torchrl.trainer import Trainer, make_replay_buffer
 from airl_torchrl.transforms import (AbsorbingState, DemoStartStates, LearnedReward,
                                      wrap_absorbing_demonstrations)
 from airl_torchrl.transforms.absorbing import absorbing_indicator
 
 METHODS = ("airl", "dac")
+D_LOSSES = ("loss_discriminator", "loss_gradient_penalty")  # D's update minimises their sum
 
 
 @dataclass
@@ -206,14 +195,13 @@ class DiscriminatorUpdate:
 
     def _forward_backward_eager(self, batch: TensorDict) -> TensorDict:
         out = self.loss(batch)
-        (out["loss_discriminator"] + out["loss_gradient_penalty"]).backward()
+        sum(out[k] for k in D_LOSSES).backward()
         return out.detach()
 
     def _guarded_step_eager(self, batch: TensorDict, groups: list[tuple], lrs: list[torch.Tensor]):
         """The written-out gradients and Adam's step, applied only if all is finite."""
         out = self.loss.forward_backward(batch)
-        ok = guarded_adam_step(groups, lrs,
-                               [out["loss_discriminator"], out["loss_gradient_penalty"]])
+        ok = guarded_adam_step(groups, lrs, [out[k] for k in D_LOSSES])
         return out, ok
 
     @property
@@ -243,26 +231,19 @@ class DiscriminatorUpdate:
         name, step = type(self.loss).__name__, self.updates
         self.optimizer.zero_grad(set_to_none=True)
         params = optimizer_params(self.optimizer)
+        groups = {"discriminator": params}
         if self._guarded_step is not None:  # one graph, one host sync
-            init_adam_state(self.optimizer)
-            out, ok = self._guarded_step(batch, adam_groups([self.optimizer]),
-                                         lr_tensors([self.optimizer]))
+            out, ok = self._guarded_step(batch, *adam_inputs([self.optimizer]))
             if not bool(ok):  # nothing was applied: name what is not finite
-                self._check_losses_and_grads(out, params, name, step)
-                raise DivergenceError("parameter of discriminator after the step", name, step)
+                raise_unapplied({k: out[k] for k in D_LOSSES}, groups, name, step)
         else:
             out = self._forward_backward(batch)
-            self._check_losses_and_grads(out, params, name, step)
+            check_losses_and_grads({k: out[k] for k in D_LOSSES}, groups, name, step)
             self.optimizer.step()
             check_finite("parameter of discriminator", norm_of(params), name, step,
                          state_is_good=False)
         self.updates += 1
         return out
-
-    @staticmethod
-    def _check_losses_and_grads(out, params, name: str, step: int) -> None:
-        check_all_finite({key: out[key] for key in ("loss_discriminator", "loss_gradient_penalty")}
-                         | {"gradient norm of discriminator": grad_norm(params)}, name, step)
 
 
 def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer:

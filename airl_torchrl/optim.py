@@ -69,6 +69,14 @@ def adam_groups(optimizers: Sequence[torch.optim.Optimizer]) -> list[tuple]:
     return out
 
 
+def adam_inputs(optimizers: Sequence[torch.optim.Optimizer]) -> tuple[list[tuple], list[Tensor]]:
+    """(:func:`adam_groups`, :func:`lr_tensors`) of ``optimizers``, their state made first: what
+    a compiled update passes to :func:`guarded_adam_step`."""
+    for optimizer in optimizers:
+        init_adam_state(optimizer)
+    return adam_groups(optimizers), lr_tensors(optimizers)
+
+
 def guarded_adam_step(groups: Sequence[tuple], lrs: Sequence[Tensor],
                       checked: Sequence[Tensor]) -> Tensor:
     """One Adam step of each of :func:`adam_groups`' groups (learning rates ``lrs`` from
@@ -108,5 +116,5 @@ def guarded_lerp_(targets: Sequence[Tensor], sources: Sequence[Tensor], weight: 
             t.lerp_(s, w)
 
 
-__all__ = ["check_guardable", "init_adam_state", "lr_tensors", "adam_groups", "guarded_adam_step",
-           "guarded_lerp_"]
+__all__ = ["check_guardable", "init_adam_state", "lr_tensors", "adam_groups", "adam_inputs",
+           "guarded_adam_step", "guarded_lerp_"]

@@ -6,14 +6,7 @@ import pytest
 import torch
 
 from airl_torchrl.guard import DivergenceError
-from airl_torchrl.optim import (
-    adam_groups,
-    check_guardable,
-    guarded_adam_step,
-    guarded_lerp_,
-    init_adam_state,
-    lr_tensors,
-)
+from airl_torchrl.optim import adam_inputs, check_guardable, guarded_adam_step, guarded_lerp_
 from tests.test_speedups import _agent_and_batch, eager_rng  # noqa: F401  (eager_rng: a fixture)
 
 
@@ -46,8 +39,7 @@ def test_guarded_adam_step_is_torchs_adam(fused):
                 o.param_groups[0]["lr"] = 1e-2
         _set_grads(net, x)
         _set_grads(twin, x)
-        init_adam_state(opt)
-        ok = guarded_adam_step(adam_groups([opt]), lr_tensors([opt]), [torch.tensor(1.0)])
+        ok = guarded_adam_step(*adam_inputs([opt]), [torch.tensor(1.0)])
         ref.step()
         assert bool(ok)
     for a, b in zip(_state(opt), _state(ref)):
@@ -60,18 +52,18 @@ def test_guarded_adam_step_applies_nothing_when_anything_is_not_finite(bad):
     net, xs = _net_and_grads()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     _set_grads(net, xs[0])
-    init_adam_state(opt)
-    guarded_adam_step(adam_groups([opt]), lr_tensors([opt]), [torch.tensor(0.5)])  # one good step first
+    guarded_adam_step(*adam_inputs([opt]), [torch.tensor(0.5)])  # one good step first
     before = _state(opt)
     _set_grads(net, xs[1])
-    checked, lrs = [torch.tensor(0.5)], lr_tensors([opt])
+    groups, lrs = adam_inputs([opt])
+    checked = [torch.tensor(0.5)]
     if bad == "loss":
         checked = [torch.tensor(float("nan"))]
     elif bad == "grad":
         net[2].bias.grad[0] = float("inf")
     else:
         lrs = [torch.tensor(float("inf"))]
-    ok = guarded_adam_step(adam_groups([opt]), lrs, checked)
+    ok = guarded_adam_step(groups, lrs, checked)
     assert not bool(ok)
     for a, b in zip(_state(opt), before):
         assert torch.equal(a, b)
