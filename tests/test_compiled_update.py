@@ -7,7 +7,13 @@ import torch
 
 from airl_torchrl.guard import DivergenceError
 from airl_torchrl.optim import adam_inputs, check_guardable, guarded_adam_step, guarded_lerp_
-from tests.test_speedups import _agent_and_batch, eager_rng  # noqa: F401  (eager_rng: a fixture)
+from tests.test_speedups import (  # noqa: F401  (eager_rng, fast_actor: fixtures)
+    _agent_and_batch,
+    _discriminator_loss,
+    _disc_batch,
+    eager_rng,
+    fast_actor,
+)
 
 
 def _net_and_grads(seed=0):
@@ -133,3 +139,41 @@ def test_compiled_update_does_not_recompile_under_lr_and_entropy_schedules(eager
             agent.update(batches[i % 3].clone())
             lrs.append(agent.groups[0].optimizer.param_groups[0]["lr"])
     assert len(set(lrs)) == 5 and min(lrs) < 1e-4  # the schedule did move
+
+
+def test_compiled_discriminator_update_refuses_a_non_finite_batch(eager_rng, fast_actor):
+    """D's compiled graph with the written-out gradients takes Adam's step behind the guard: an
+    inf observation names D's loss, and D and its optimizer are left as they were."""
+    from airl_torchrl.imitation import DiscriminatorUpdate
+
+    class Source:  # DiscriminatorUpdate's two buffers: good batches, then one with an inf
+        def __init__(self, side):
+            self.side, self.bad, self.storage = side, False, self
+
+        def sample(self, n):
+            half = _disc_batch(3, 1, n, seed=1)[self.side]
+            if self.bad:
+                half["observation"][0, 0] = float("inf")
+            return half
+
+        def __getitem__(self, idx):
+            return self.sample(len(idx))
+
+        def __len__(self):
+            return 100
+
+    loss, _ = _discriminator_loss("airl_state", fast_actor)
+    optimizer = torch.optim.Adam(loss.discriminator.parameters(), lr=1e-2)
+    expert, policy = Source("expert"), Source("policy")
+    update = DiscriminatorUpdate(loss, optimizer, expert, policy, 16, compile=True, backward="manual")
+    assert update._guarded_step is not None
+    update()
+    update()
+    state = lambda: [t.clone() for t in loss.discriminator.state_dict().values()] + [  # noqa: E731
+        t.clone() for s in optimizer.state.values() for t in s.values()]
+    before = state()
+    expert.bad = True
+    with pytest.raises(DivergenceError, match="non-finite loss_discriminator in AIRLLoss at update 2"):
+        update()
+    assert all(torch.equal(a, b) for a, b in zip(state(), before))
+    assert update.steps_taken == 2
