@@ -285,17 +285,16 @@ class OffPolicyAgent(nn.Module):
                 *(self.target_updater.pairs() if targets_due else ([], [])))
             if not bool(ok):  # nothing was applied: name what is not finite
                 raise_unapplied({k: losses[k] for k in keys}, self._params_of(due), name, step)
-            self.num_updates += 1
-            return losses.update(aux) if aux is not None else losses
-        losses = self._forward_backward(batch, keys)
-        # one host sync for all losses and gradient norms, one for all parameters
-        check_losses_and_grads({k: losses[k] for k in keys}, self._params_of(due), name, step)
-        for g in due:
-            g.optimizer.step()
-        check_all_finite({f"parameter of {g.name}": norm_of(optimizer_params(g.optimizer))
-                          for g in due}, name, step, state_is_good=False)
-        if targets_due:
-            self.target_updater.step()
+        else:
+            losses = self._forward_backward(batch, keys)
+            # one host sync for all losses and gradient norms, one for all parameters
+            check_losses_and_grads({k: losses[k] for k in keys}, self._params_of(due), name, step)
+            for g in due:
+                g.optimizer.step()
+            check_all_finite({f"parameter of {g.name}": norm_of(optimizer_params(g.optimizer))
+                              for g in due}, name, step, state_is_good=False)
+            if targets_due:
+                self.target_updater.step()
         self.num_updates += 1
         return losses.update(aux) if aux is not None else losses
 

@@ -27,11 +27,11 @@ def check_guardable(optimizer: torch.optim.Optimizer) -> None:
         raise ValueError(f"the compiled update steps torch.optim.Adam, got {type(optimizer).__name__}")
     if len(optimizer.param_groups) != 1:
         raise ValueError("the compiled update steps optimizers of one parameter group")
-    for group in optimizer.param_groups:
-        unsupported = {k: group[k] for k in ("weight_decay", "amsgrad", "maximize", "differentiable")
-                       if group.get(k)}
-        if unsupported:
-            raise ValueError(f"the compiled update implements plain Adam; this optimizer has {unsupported}")
+    group = optimizer.param_groups[0]
+    unsupported = {k: group[k] for k in ("weight_decay", "amsgrad", "maximize", "differentiable")
+                   if group.get(k)}
+    if unsupported:
+        raise ValueError(f"the compiled update implements plain Adam; this optimizer has {unsupported}")
 
 
 @torch.no_grad()

@@ -157,16 +157,19 @@ def time_phases(loop: str, env_id: str, setting: str, threads: int, calls: int =
         trainer = build_trainer(loop, env_id, setting, 1000, threads, tmp)
         trainer.cfg.total_steps = 1100
         trainer.train()
-        out = {}
-        for name, phase in trainer.phases:
-            for _ in range(20):
-                phase()
-            t0 = time.perf_counter()
-            for _ in range(calls):
-                phase()
-            out[name] = (time.perf_counter() - t0) / calls * 1e3
+        out = {name: per_call_ms(phase, calls) for name, phase in trainer.phases}
         trainer.logger.close()
     return out
+
+
+def per_call_ms(f, n: int = 300, warmup: int = 20) -> float:
+    """Milliseconds per call of ``f()``, after ``warmup`` calls."""
+    for _ in range(warmup):
+        f()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        f()
+    return (time.perf_counter() - t0) / n * 1e3
 
 
 def summary(rates):

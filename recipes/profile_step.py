@@ -30,16 +30,7 @@ import torch
 from tensordict import TensorDict
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_loops import LEVERS, LOOPS, build_trainer  # noqa: E402
-
-
-def per_call_ms(f, n: int = 300, warmup: int = 20) -> float:
-    for _ in range(warmup):
-        f()
-    t0 = time.perf_counter()
-    for _ in range(n):
-        f()
-    return (time.perf_counter() - t0) / n * 1e3
+from bench_loops import LEVERS, LOOPS, build_trainer, per_call_ms  # noqa: E402
 
 
 def d_batch(update) -> TensorDict:
