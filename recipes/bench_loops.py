@@ -61,6 +61,7 @@ LEVERS["fast_all_manual_compile"] = {**LEVERS["fast_all_manual"], **LEVERS["comp
 LEVERS["fast_all_manual_bf16_compile"] = {**LEVERS["fast_all_manual_compile"], **LEVERS["bf16"]}
 # + the lean buffer: the recipes' defaults, then with bf16 and compile on top
 LEVERS["fast_all_manual_store"] = {**LEVERS["fast_all_manual"], **LEVERS["store"]}
+LEVERS["fast_all_manual_store_compile"] = {**LEVERS["fast_all_manual_compile"], **LEVERS["store"]}
 LEVERS["fast_all_manual_store_bf16_compile"] = {**LEVERS["fast_all_manual_bf16_compile"],
                                                 **LEVERS["store"]}
 LOOPS = ("sac", "airl", "dac_td3", "sb3_sac")

@@ -15,6 +15,10 @@ runs 1,000 random steps and 100 updates (compiling where compiling), then:
            on pre-sampled batches (``--kernels``: inductor's kernels by name)
   pair     D's and the SAC update one after the other (2 threads) against at once in two
            threads (1 torch thread each): the compiled kernels hold the GIL
+  flops    the matrix-product FLOPs of one agent update, its batch's relabeling and one D
+           update (torch's FlopCounterMode), this CPU's best measured matmul rate, and the
+           env steps/s that no implementation of this loop can pass on this CPU: every product
+           at that rate, plus a bare gymnasium step, and nothing else
 """
 from __future__ import annotations
 
@@ -162,9 +166,66 @@ def pair(trainer, threads: int, calls: int = 200) -> None:
     torch.set_num_threads(threads)
 
 
+def matmul_rate(threads: int) -> float:
+    """The best GFLOP/s of torch.mm on the products these networks make (256- and 100-wide)."""
+    torch.set_num_threads(threads)
+    rates = []
+    for m, k, n in [(512, 256, 256), (1024, 256, 256), (1536, 100, 100), (256, 256, 256)]:
+        x, w = torch.randn(m, k), torch.randn(k, n)
+        rates.append(2 * m * k * n / per_call_ms(lambda: torch.mm(x, w), 1000) / 1e6)
+    return max(rates)
+
+
+def bare_env_step_ms(env_id: str = "Hopper-v5") -> float:
+    """A gymnasium step with a fixed random action, resetting at episode ends."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    action = env.action_space.sample()
+
+    def step():
+        if any(env.step(action)[2:4]):
+            env.reset()
+    return per_call_ms(step, 3000)
+
+
+def flops(trainer, threads: int) -> None:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    agent, rb = trainer.agent, trainer.replay_buffer
+    keys = tuple(k for g in agent.groups for k in g.loss_keys)
+    counted = {}
+
+    def count(name, f):
+        with FlopCounterMode(display=False) as counter:
+            f()
+        counted[name] = counter.get_total_flops()
+
+    batch = rb.sample()
+    count("relabeled batch (sample)", rb.sample)
+    # the eager update's products: compiling fuses the elementwise work, not the products
+    count("agent update", lambda: agent._forward_backward_eager(batch, keys))
+    if len(trainer.phases) > 1:
+        update = trainer.phases[0][1]
+        d_in = d_batch(update)
+        count("D update", lambda: update.loss.forward_backward(d_in)
+              if update._guarded_step is not None else update._forward_backward_eager(d_in))
+    for g in agent.groups:
+        g.optimizer.zero_grad(set_to_none=True)
+    rate, env_ms = matmul_rate(threads), bare_env_step_ms()
+    total = sum(counted.values())
+    for name, n in counted.items():
+        print(f"{name:26s} {n / 1e6:8.1f} MFLOP  {n / rate / 1e6:.2f} ms at the best rate")
+    floor_ms = total / rate / 1e6 + env_ms
+    print(f"best matmul rate {rate:.0f} GFLOP/s ({threads} threads); bare gymnasium step {env_ms:.3f} ms")
+    print(f"no implementation passes {1e3 / floor_ms:.0f} env steps/s here "
+          f"({floor_ms:.2f} ms per env step: every product at the best rate, plus the bare step)")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=("loop", "parts", "profile", "pair"))
+    p.add_argument("what", choices=("loop", "parts", "profile", "pair", "flops"))
     p.add_argument("loop", choices=[lp for lp in LOOPS if lp != "sb3_sac"])
     p.add_argument("setting", choices=list(LEVERS))
     p.add_argument("--threads", type=int, default=2)
@@ -183,7 +244,8 @@ def main() -> None:
         trainer.cfg.total_steps = 1100  # random steps, then updates that compile
         trainer.train()
         {"loop": time_loop, "parts": time_parts, "profile": profile,
-         "pair": lambda t: pair(t, args.threads)}[args.what](trainer)
+         "pair": lambda t: pair(t, args.threads),
+         "flops": lambda t: flops(t, args.threads)}[args.what](trainer)
         trainer.logger.close()
 
 

@@ -534,3 +534,19 @@ def test_imitation_stores_what_the_discriminator_reads_too(tmp_path):
     stored = set(trainer.replay_buffer.storage._storage.keys(True, True)) - {"index"}
     assert {"observation", "action", ("next", "observation"), ("next", "terminated")} <= stored
     assert ("next", "step_count") not in stored
+
+
+@pytest.mark.parametrize("native, bf16, warns", [(False, True, True), (True, True, False),
+                                                  (False, False, False)])
+def test_bf16_warns_on_a_cpu_that_emulates_it(monkeypatch, native, bf16, warns):
+    import warnings
+
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: native)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    env = make_env("Pendulum-v1", seed=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        make_agent(env, AgentConfig(algorithm="sac", hidden=(16, 16), bf16=bf16))
+    emulated = [w for w in caught if "emulated" in str(w.message)]
+    assert len(emulated) == int(warns)
+    assert all(w.category is RuntimeWarning for w in emulated)

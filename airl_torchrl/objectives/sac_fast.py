@@ -216,9 +216,12 @@ class FastSACLoss(SACLoss):
         log_prob = (-0.5 * eps.pow(2) - scale.log() - _LOG_SQRT_2PI
                     - 2.0 * (math.log(2.0) - z - F.softplus(-2.0 * z))
                     - self._act_scale.log()).sum(-1)
-        res = torch.finfo(z.dtype).resolution
-        action = tanh_z.clamp(-1 + res, 1 - res) * self._act_scale + self._act_loc
-        return tanh_z, action, log_prob
+        return tanh_z, self._action(tanh_z), log_prob
+
+    def _action(self, tanh_z: Tensor) -> Tensor:
+        """a = tanh(z) scale_a + loc_a, tanh(z) kept off +-1 (as SafeTanh)."""
+        res = torch.finfo(tanh_z.dtype).resolution
+        return tanh_z.clamp(-1 + res, 1 - res) * self._act_scale + self._act_loc
 
     def policy(self, obs: Tensor, eps: Tensor | None = None, net=None) -> tuple[Tensor, Tensor]:
         """a ~ pi(.|s) (reparameterised with ``eps``, drawn when None) and log pi(a|s)."""
@@ -412,7 +415,9 @@ class FastSACExploration:
     @torch.no_grad()
     def __call__(self, td: TensorDictBase) -> TensorDictBase:
         obs = td.get(self.loss.obs_key)
-        action = self.loss.policy(obs.reshape(-1, obs.shape[-1]))[0]
+        # the action alone: log pi, half of the policy's small ops, is not needed to act
+        loc, scale = self.loss.gaussian(obs.reshape(-1, obs.shape[-1]))
+        action = self.loss._action(torch.tanh(loc + scale * torch.empty_like(loc).normal_()))
         return td.set(self.loss.tensor_keys.action, action.reshape(*obs.shape[:-1], -1))
 
 
