@@ -39,7 +39,7 @@ ALGORITHMS = ("sac", "td3", "ddpg")
 
 def cpu_has_native_bf16() -> bool:
     """Whether this CPU computes in bfloat16 natively (AVX512-BF16 or AMX tiles); elsewhere
-    torch emulates it and bf16 is much slower than fp32 (an AVX2-only AMD EPYC: ~40x)."""
+    torch emulates it and bf16 is much slower than fp32 (an AVX2-only AMD EPYC: ~20x)."""
     return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
 
 
@@ -231,7 +231,7 @@ class OffPolicyAgent(nn.Module):
         self._device_type = next(loss.parameters()).device.type
         if self.bf16 and self._device_type == "cpu" and not cpu_has_native_bf16():
             warnings.warn("agent.bf16=true on a CPU without AVX512-BF16 or AMX: bfloat16 is "
-                          "emulated there and the update runs tens of times slower than fp32 "
+                          "emulated there and the update runs ~20x slower than in fp32 "
                           "(docs/performance.md, fourteenth session); leave bf16 off",
                           RuntimeWarning, stacklevel=2)
         # FastSACLoss derives its gradients by hand; every other loss uses autograd

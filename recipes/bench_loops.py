@@ -20,6 +20,8 @@ discriminator's update compiled); ``fast_manual`` (+ FastSACLoss' hand-derived g
 and ``fast_all_manual_store_bf16_compile``. Each (loop, setting) is built once,
 warmed up (random steps, then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
+``--interleave`` builds every loop first and then times them in rounds, one run of each per
+round, adding each round's ratio to SB3 (a shared machine's slow spells hit both sides of it).
 ``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
 ``--phases`` times each update phase (AIRL: discriminator, then SAC) in ms per call.
 """
@@ -100,33 +102,93 @@ def build_trainer(loop: str, env_id: str, setting: str, warmup: int, threads: in
     return build(cfg, 0, run_dir)
 
 
-def time_ours(loop, env_id, setting, steps, warmup, repeats, threads, compile_updates=100):
-    with tempfile.TemporaryDirectory() as tmp:
-        trainer = build_trainer(loop, env_id, setting, warmup, threads, tmp)
-        trainer.cfg.total_steps = warmup + compile_updates  # random steps, then compiling updates
-        trainer.train()
-        rates = []
-        for _ in range(repeats):
-            trainer.cfg.total_steps = trainer.env_steps + steps
-            trainer.train()
-            rates.append(trainer.steps_per_second)
-        trainer.logger.close()
-    return rates
+class OursRunner:
+    """One of our loops, built and warmed up (random steps, then updates that compile);
+    :meth:`run` times ``steps`` more env steps."""
+
+    def __init__(self, loop, env_id, setting, warmup, threads, compile_updates=100):
+        self._tmp = tempfile.TemporaryDirectory()
+        self.trainer = build_trainer(loop, env_id, setting, warmup, threads, self._tmp.name)
+        self.trainer.cfg.total_steps = warmup + compile_updates
+        self.trainer.train()
+
+    def run(self, steps: int) -> float:
+        self.trainer.cfg.total_steps = self.trainer.env_steps + steps
+        self.trainer.train()
+        return self.trainer.steps_per_second
+
+    def close(self) -> None:
+        self.trainer.logger.close()
+        self._tmp.cleanup()
 
 
-def time_sb3(env_id, steps, warmup, repeats, threads):
-    import gymnasium as gym
-    from stable_baselines3 import SAC
+class SB3Runner:
+    """Stable-Baselines3's SAC with its defaults, past ``warmup`` random steps and 100 updates."""
 
-    torch.set_num_threads(threads)
-    model = SAC("MlpPolicy", gym.make(env_id), learning_starts=warmup, seed=0, verbose=0)
-    model.learn(total_timesteps=warmup + 100)
-    rates = []
-    for _ in range(repeats):
+    def __init__(self, env_id, warmup, threads):
+        import gymnasium as gym
+        from stable_baselines3 import SAC
+
+        torch.set_num_threads(threads)
+        self.model = SAC("MlpPolicy", gym.make(env_id), learning_starts=warmup, seed=0, verbose=0)
+        self.model.learn(total_timesteps=warmup + 100)
+
+    def run(self, steps: int) -> float:
         t0 = time.perf_counter()
-        model.learn(total_timesteps=steps, reset_num_timesteps=False)
-        rates.append(steps / (time.perf_counter() - t0))
+        self.model.learn(total_timesteps=steps, reset_num_timesteps=False)
+        return steps / (time.perf_counter() - t0)
+
+    def close(self) -> None:
+        pass
+
+
+def make_runner(loop, setting, args):
+    if loop == "sb3_sac":
+        return SB3Runner(args.env, args.warmup, args.threads)
+    return OursRunner(loop, args.env, setting, args.warmup, args.threads)
+
+
+def paired_ratios(rates: dict[str, list[float]], base: str) -> dict[str, dict]:
+    """Each loop's env steps/s over the baseline's in the same round (``--interleave``): a slow
+    spell of a shared machine slows both sides of a ratio alike. Median, min and max over rounds."""
+    return {name: summary([r / b for r, b in zip(rs, rates[base])]) for name, rs in rates.items()}
+
+
+def time_loops(names, args) -> dict[str, list[float]]:
+    """Env steps/s of each (loop, setting), ``args.repeats`` runs of ``args.steps`` each: one
+    loop after the other, or (``args.interleave``) all built first, then round after round."""
+    rates = {f"{loop}/{setting}": [] for loop, setting in names}
+    if not args.interleave:
+        for loop, setting in names:
+            runner = make_runner(loop, setting, args)
+            rates[f"{loop}/{setting}"] = [runner.run(args.steps) for _ in range(args.repeats)]
+            runner.close()
+        return rates
+    runners = {f"{loop}/{setting}": make_runner(loop, setting, args) for loop, setting in names}
+    for r in range(args.repeats):
+        for name, runner in runners.items():
+            rates[name].append(runner.run(args.steps))
+        print(f"round {r + 1}: " + "  ".join(f"{k} {v[-1]:.1f}" for k, v in rates.items()), flush=True)
+    for runner in runners.values():
+        runner.close()
     return rates
+
+
+def paired_report(rates: dict[str, list[float]], settings) -> dict:
+    """Print and return the round-by-round ratios: each loop to SB3, and AIRL to SAC."""
+    out = {}
+    if "sb3_sac/sb3" in rates:
+        out["paired_ratio_to_sb3"] = paired_ratios(rates, "sb3_sac/sb3")
+    for setting in settings:
+        airl, sac = f"airl/{setting}", f"sac/{setting}"
+        if airl in rates and sac in rates:
+            out.setdefault("paired_airl_over_sac", {})[setting] = paired_ratios(
+                {airl: rates[airl], sac: rates[sac]}, sac)[airl]
+    for what, ratios in out.items():
+        for k, v in ratios.items():
+            print(f"  {what} {k:34s} round by round: median {v['median']:.2f} "
+                  f"(min {v['min']:.2f}, max {v['max']:.2f})")
+    return out
 
 
 def peak_memory(env_id: str, buffer_transitions: int, threads: int) -> dict:
@@ -190,6 +252,9 @@ def main() -> None:
                    help="instead: peak memory of a SAC run with an N-transition buffer")
     p.add_argument("--phases", action="store_true",
                    help="instead: ms per call of each update phase of each loop and setting")
+    p.add_argument("--interleave", action="store_true",
+                   help="build every loop first, then time them round after round (one run of "
+                        "each per round) and report each round's ratio to SB3 as well")
     p.add_argument("--out", default=None, help="also write the results as JSON here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -205,16 +270,16 @@ def main() -> None:
                       flush=True)
     else:
         result = {"env": args.env, "threads": args.threads, "steps": args.steps,
-                  "torch": torch.__version__, "loops": {}}
-        for loop in args.loops:
-            for setting in (["sb3"] if loop == "sb3_sac" else args.settings):
-                rates = (time_sb3(args.env, args.steps, args.warmup, args.repeats, args.threads)
-                         if loop == "sb3_sac" else
-                         time_ours(loop, args.env, setting, args.steps, args.warmup, args.repeats,
-                                   args.threads))
-                result["loops"][f"{loop}/{setting}"] = s = summary(rates)
-                print(f"{loop:8s} {setting:10s} median {s['median']:7.1f} env steps/s "
-                      f"(min {s['min']:.1f}, max {s['max']:.1f})", flush=True)
+                  "torch": torch.__version__, "interleave": args.interleave, "loops": {}}
+        names = [(loop, setting) for loop in args.loops
+                 for setting in (["sb3"] if loop == "sb3_sac" else args.settings)]
+        rates = time_loops(names, args)
+        for name, rs in rates.items():
+            result["loops"][name] = s = summary(rs)
+            print(f"{name:34s} median {s['median']:7.1f} env steps/s "
+                  f"(min {s['min']:.1f}, max {s['max']:.1f})", flush=True)
+        if args.interleave:
+            result.update(rounds=rates, **paired_report(rates, args.settings))
         sb3 = result["loops"].get("sb3_sac/sb3", {}).get("median")
         if sb3:
             result["ratio_to_sb3"] = {k: v["median"] / sb3 for k, v in result["loops"].items()}

@@ -28,3 +28,46 @@ def test_every_loop_and_setting_composes(loop, setting):
         assert cfg["agent"]["fused_optimizer"] is False and cfg["agent"]["backward"] == "autograd"
         assert loop == "sac" or cfg["discriminator"]["backward"] == "autograd"
     assert cfg["agent"]["hidden"] == [256, 256] and cfg["trainer"]["batch_size"] == 256
+
+
+def test_paired_ratios_divide_round_by_round():
+    # the baseline slows 2x in round 2, and so does the loop: a paired ratio sees no change
+    rates = {"sb3_sac/sb3": [100.0, 50.0, 100.0], "sac/x": [150.0, 75.0, 140.0]}
+    paired = bench_loops.paired_ratios(rates, "sb3_sac/sb3")
+    assert paired["sb3_sac/sb3"] == {"median": 1.0, "min": 1.0, "max": 1.0}
+    assert paired["sac/x"] == {"median": 1.5, "min": 1.4, "max": 1.5}
+    # the ratio of medians would mix rounds: 140 / 100
+    assert bench_loops.summary(rates["sac/x"])["median"] / bench_loops.summary(rates["sb3_sac/sb3"])["median"] == 1.4
+
+
+def test_interleaved_bench_runs_its_rounds(monkeypatch, capsys):
+    """--interleave builds every runner once, then runs one of each per round, in order, and
+    reports the round-by-round ratios to SB3 and of AIRL to SAC."""
+    import json
+
+    calls = []
+    rate = {"sb3_sac": 100.0, "sac": 130.0, "airl": 65.0}
+
+    class Fake:
+        def __init__(self, name):
+            self.name = name
+            calls.append(("build", name))
+
+        def run(self, steps):
+            calls.append(("run", self.name))
+            return rate[self.name]
+
+        def close(self):
+            calls.append(("close", self.name))
+
+    monkeypatch.setattr(bench_loops, "make_runner", lambda loop, setting, args: Fake(loop))
+    monkeypatch.setattr(sys, "argv", ["bench_loops.py", "--loops", "sb3_sac", "sac", "airl",
+                                      "--settings", "fast", "--repeats", "2", "--interleave"])
+    bench_loops.main()
+    names = ["sb3_sac", "sac", "airl"]
+    assert calls == ([("build", n) for n in names] + [("run", n) for n in names] * 2
+                     + [("close", n) for n in names])
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["rounds"]["sac/fast"] == [130.0, 130.0]
+    assert result["paired_ratio_to_sb3"]["sac/fast"]["median"] == pytest.approx(1.3)
+    assert result["paired_airl_over_sac"]["fast"]["median"] == pytest.approx(0.5)
