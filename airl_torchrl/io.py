@@ -28,8 +28,10 @@ def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write to a temporary file in the same folder, fsync, then rename over ``path``."""
+def atomic_write_bytes(path: str | os.PathLike, data: bytes, keep_previous: bool = False) -> None:
+    """Write to a temporary file in the same folder, fsync, then rename over ``path``. With
+    ``keep_previous`` an existing ``path`` is first renamed to ``<name>.prev``, once the new
+    file is fully on disk: a failed write leaves both as they were."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -38,6 +40,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        if keep_previous and path.exists():
+            os.replace(path, path.with_name(path.name + ".prev"))
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -60,10 +64,7 @@ def save_checkpoint(path: str | os.PathLike, state: dict, keep_previous: bool = 
     buf = io.BytesIO()
     torch.save(state, buf)
     payload = buf.getvalue()
-    path = Path(path)
-    if keep_previous and path.exists():
-        os.replace(path, path.with_name(path.name + ".prev"))
-    atomic_write_bytes(path, _MAGIC + sha256_bytes(payload).encode() + payload)
+    atomic_write_bytes(path, _MAGIC + sha256_bytes(payload).encode() + payload, keep_previous)
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:

@@ -42,9 +42,11 @@ def test_killed_run_resumes_without_gaps(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     killed_at = load_checkpoint(seed_dir / "checkpoint.pt.prev")["env_steps"]
-    # the newest checkpoint is also truncated: resuming must fall back to the previous one
+    # the newest checkpoint is also corrupt: resuming must fall back to the previous one. It is
+    # truncated; if the kill landed between save_checkpoint's two renames (.pt -> .prev, the new
+    # file -> .pt), there is no .pt and a header alone stands for it
     ckpt = seed_dir / "checkpoint.pt"
-    ckpt.write_bytes(ckpt.read_bytes()[:-100])
+    ckpt.write_bytes(ckpt.read_bytes()[:-100] if ckpt.exists() else b"AIRLCKP1")
     out = subprocess.run(recipe(run, "resume=true"), env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert f"from checkpoint.pt.prev at env step {killed_at}" in out.stdout

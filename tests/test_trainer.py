@@ -92,6 +92,27 @@ def test_truncated_checkpoint_is_detected_and_previous_is_used(tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
 
 
+def test_a_failed_checkpoint_write_leaves_the_last_two_as_they_were(tmp_path, monkeypatch):
+    """The old checkpoint becomes .prev only once the new one is on disk: a crash while writing
+    (here fsync failing) leaves checkpoint and .prev untouched, and no temporary file behind."""
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, {"v": 1})
+    save_checkpoint(path, {"v": 2})
+
+    def broken_fsync(fd):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("airl_torchrl.io.os.fsync", broken_fsync)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(path, {"v": 3})
+    assert load_checkpoint(path)["v"] == 2
+    assert load_checkpoint(tmp_path / "c.pt.prev")["v"] == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.pt", "c.pt.prev"]
+    monkeypatch.undo()
+    save_checkpoint(path, {"v": 3})
+    assert load_checkpoint(path)["v"] == 3 and load_checkpoint(tmp_path / "c.pt.prev")["v"] == 2
+
+
 def test_sac_learns_the_point_maze(tmp_path):
     """A short SAC run measurably beats its own untrained policy on PointMazeLeft-v0."""
     seed_everything(0)
