@@ -180,6 +180,8 @@ class DiscriminatorUpdate:
             else:  # a default must not break a valid config: autograd, said once
                 warnings.warn(f"discriminator.backward=manual needs tanh or relu networks; "
                               f"{type(loss.discriminator).__name__} has others, so D uses autograd")
+        # what compile wraps: the written-out (backward="manual") or autograd gradients
+        self.forward_backward_uncompiled = self._forward_backward
         self._guarded_step = None
         if compile:
             if loss.gp_weight > 0 and not loss.closed_form_gp:

@@ -148,10 +148,15 @@ def make_runner(loop, setting, args):
     return OursRunner(loop, args.env, setting, args.warmup, args.threads)
 
 
+def paired_ratio(rates: list[float], base: list[float]) -> dict:
+    """``rates`` over ``base`` round by round (``--interleave``): a slow spell of a shared
+    machine slows both sides of a ratio alike. Median, min and max over rounds."""
+    return summary([r / b for r, b in zip(rates, base)])
+
+
 def paired_ratios(rates: dict[str, list[float]], base: str) -> dict[str, dict]:
-    """Each loop's env steps/s over the baseline's in the same round (``--interleave``): a slow
-    spell of a shared machine slows both sides of a ratio alike. Median, min and max over rounds."""
-    return {name: summary([r / b for r, b in zip(rs, rates[base])]) for name, rs in rates.items()}
+    """:func:`paired_ratio` of every loop to ``base``."""
+    return {name: paired_ratio(rs, rates[base]) for name, rs in rates.items()}
 
 
 def time_loops(names, args) -> dict[str, list[float]]:
@@ -182,8 +187,7 @@ def paired_report(rates: dict[str, list[float]], settings) -> dict:
     for setting in settings:
         airl, sac = f"airl/{setting}", f"sac/{setting}"
         if airl in rates and sac in rates:
-            out.setdefault("paired_airl_over_sac", {})[setting] = paired_ratios(
-                {airl: rates[airl], sac: rates[sac]}, sac)[airl]
+            out.setdefault("paired_airl_over_sac", {})[setting] = paired_ratio(rates[airl], rates[sac])
     for what, ratios in out.items():
         for k, v in ratios.items():
             print(f"  {what} {k:34s} round by round: median {v['median']:.2f} "

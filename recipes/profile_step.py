@@ -209,9 +209,7 @@ def flops(trainer, threads: int) -> None:
     if len(trainer.phases) > 1:
         update = trainer.phases[0][1]
         d_in = d_batch(update)
-        manual = update._guarded_step is not None or update._forward_backward == update.loss.forward_backward
-        count("D update", lambda: (update.loss.forward_backward if manual
-                                   else update._forward_backward_eager)(d_in))
+        count("D update", lambda: update.forward_backward_uncompiled(d_in))
     for g in agent.groups:
         g.optimizer.zero_grad(set_to_none=True)
     rate, env_ms = matmul_rate(threads), bare_env_step_ms()
