@@ -1,7 +1,9 @@
 """The one training loop of the project.
 
 Collect with a TorchRL :class:`~torchrl.collectors.Collector` or, with ``collector="direct"``,
-by stepping the env in the loop (random actions during warm-up), store in a TorchRL replay buffer, and run the *update phases*: callables that sample and update
+by stepping the env in the loop (random actions during warm-up), or, with ``collector="lean"``,
+by stepping the gymnasium env beneath it with make_env's transforms written out (the same
+transitions; :mod:`airl_torchrl.envs.lean`), store in a TorchRL replay buffer, and run the *update phases*: callables that sample and update
 (SAC's update by default; AIRL/DAC put a discriminator phase before it). Two schedules:
 
 - ``step``: after each env step, every phase runs ``utd_ratio`` times (DAC's per-step schedule);
@@ -18,6 +20,7 @@ import random
 import shutil
 import sys
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
@@ -32,6 +35,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from airl_torchrl.agents import OffPolicyAgent
+from airl_torchrl.envs.lean import LeanStepper, LeanUnsupported
 from airl_torchrl.evaluation import evaluate
 from airl_torchrl.guard import DivergenceError
 from airl_torchrl.io import load_latest_checkpoint, save_checkpoint
@@ -41,7 +45,7 @@ from airl_torchrl.transforms.absorbing import AbsorbingState
 ABSORBING_COUNT = AbsorbingState.COUNT_KEY
 
 SCHEDULES = ("step", "episode")
-COLLECTORS = ("torchrl", "direct")
+COLLECTORS = ("torchrl", "direct", "lean")
 STORES = ("all", "update_keys")
 
 
@@ -59,7 +63,9 @@ class TrainerConfig:
     log_every: int = 1_000
     frames_per_batch: int = 1
     # "torchrl": a TorchRL Collector; "direct": step the env in this loop (same transitions, no
-    # per-step collector overhead; docs/performance.md)
+    # per-step collector overhead); "lean": step the gymnasium env beneath a make_env env, its
+    # transforms written out (same transitions again, no TorchRL env overhead; other envs are
+    # stepped as "direct", with a warning). docs/performance.md
     collector: str = "torchrl"
     # what the replay buffer keeps of each transition: "all" its keys, or "update_keys" only those
     # the update phases read (the losses' in_keys): fewer leaves to write and to sample
@@ -80,8 +86,9 @@ class TrainerConfig:
             raise ValueError(f"utd_ratio must be positive, got {self.utd_ratio}")
         if self.collector not in COLLECTORS:
             raise ValueError(f"collector must be one of {COLLECTORS}, got {self.collector!r}")
-        if self.collector == "direct" and self.frames_per_batch != 1:
-            raise ValueError("collector='direct' steps one frame at a time (frames_per_batch=1)")
+        if self.collector in ("direct", "lean") and self.frames_per_batch != 1:
+            raise ValueError(f"collector={self.collector!r} steps one frame at a time "
+                             "(frames_per_batch=1)")
         if self.store not in STORES:
             raise ValueError(f"store must be one of {STORES}, got {self.store!r}")
         if self.schedule not in SCHEDULES:
@@ -179,6 +186,7 @@ class Trainer:
         self._pending_utd = 0.0
         self.steps_per_second = float("nan")
         self._last_buffer_dir: str | None = None
+        self._lean_warned = False
 
     def progress_note(self) -> str:
         """'N env steps, X steps/s' for the end-of-run line (a resumed, already complete run
@@ -315,6 +323,18 @@ class Trainer:
         self.logger.log(flat, self.env_steps)
 
     # ------------------------------------------------------------------ loop
+    def _stepper(self, policy, frames: int, random_frames: int):
+        """``collector="lean"``'s LeanStepper where the env allows it, else a DirectStepper."""
+        if self.cfg.collector == "lean":
+            try:
+                return LeanStepper(self.env, policy, frames, random_frames)
+            except LeanUnsupported as err:
+                if not self._lean_warned:
+                    warnings.warn(f"collector='lean' steps make_env's envs only ({err}); this env "
+                                  "is stepped as with collector='direct'", stacklevel=3)
+                    self._lean_warned = True
+        return DirectStepper(self.env, policy, frames, random_frames)
+
     def fit(self, resume: bool = False) -> dict:
         """``train()``, first continuing from the run folder's checkpoint when ``resume``."""
         if resume:
@@ -328,9 +348,9 @@ class Trainer:
             return self.eval_history[-1] if self.eval_history else {}
         fpb = cfg.frames_per_batch
         warmup_left = max(cfg.warmup_steps - self.env_steps, 0)
-        if cfg.collector == "direct":
+        if cfg.collector in ("direct", "lean"):
             policy = self.agent.fast_policy_explore or self.agent.policy_explore
-            collector = DirectStepper(self.env, policy, remaining, warmup_left)
+            collector = self._stepper(policy, remaining, warmup_left)
         else:
             collector = Collector(self.env, self.agent.policy_explore, frames_per_batch=fpb,
                                   total_frames=int(math.ceil(remaining / fpb)) * fpb,

@@ -16,8 +16,9 @@ fused + FastSACLoss) and ``fast_bf16`` / ``fast_compile`` / ``fast_dcompile`` (t
 discriminator's update compiled); ``fast_manual`` (+ FastSACLoss' hand-derived gradients),
 ``fast_all_manual`` (+ D's too: the recipes' defaults), ``fast_all_manual_bf16`` and
 ``fast_all_manual_compile`` / ``fast_all_manual_bf16_compile`` (the written-out updates compiled);
-``fast_all_manual_store`` (+ a buffer of only the keys the updates read: the recipes' defaults)
-and ``fast_all_manual_store_bf16_compile``. Each (loop, setting) is built once,
+``fast_all_manual_store`` (+ a buffer of only the keys the updates read) and
+``fast_all_manual_store_bf16_compile``; ``fast_all_manual_store_lean`` (+ the lean stepper,
+``lean``: the recipes' defaults) and its ``_compile`` / ``_bf16_compile``. Each (loop, setting) is built once,
 warmed up (random steps, then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
 ``--interleave`` builds every loop first and then times them in rounds, one run of each per
@@ -47,6 +48,7 @@ LEVERS = {
     "manual": {"agent.backward": "manual"},  # FastSACLoss' hand-derived gradients (SAC generators)
     "dmanual": {"discriminator.backward": "manual"},  # D's hand-derived gradients (AIRL / DAC)
     "store": {"trainer.store": "update_keys"},  # the buffer keeps only the keys the updates read
+    "lean": {"trainer.collector": "lean"},  # the gymnasium env stepped beneath TorchRL's
 }
 # the levers that keep the plain path's transitions and updates, then bf16 / compile on top
 LEVERS["fast"] = {**LEVERS["direct"], **LEVERS["fused"], **LEVERS["sac_loss"]}
@@ -66,6 +68,10 @@ LEVERS["fast_all_manual_store"] = {**LEVERS["fast_all_manual"], **LEVERS["store"
 LEVERS["fast_all_manual_store_compile"] = {**LEVERS["fast_all_manual_compile"], **LEVERS["store"]}
 LEVERS["fast_all_manual_store_bf16_compile"] = {**LEVERS["fast_all_manual_bf16_compile"],
                                                 **LEVERS["store"]}
+# + the lean stepper (the recipes' defaults since the fifteenth session), then compile, bf16
+LEVERS.update({name.replace("_store", "_store_lean"): {**LEVERS[name], **LEVERS["lean"]}
+               for name in ("fast_all_manual_store", "fast_all_manual_store_compile",
+                            "fast_all_manual_store_bf16_compile")})
 LOOPS = ("sac", "airl", "dac_td3", "sb3_sac")
 
 

@@ -58,20 +58,27 @@ def time_loop(trainer, repeats: int = 3, steps: int = 500) -> None:
 
     trainer.replay_buffer.add = timed("store", trainer.replay_buffer.add)
     trainer.phases = [(name, timed(name, phase)) for name, phase in trainer.phases]
-    iterate = T.DirectStepper.__iter__
+    make_stepper = trainer._stepper
 
-    def timed_iter(self):
-        frames = iterate(self)
-        while True:
-            t0 = time.perf_counter()
-            try:
-                data = next(frames)
-            except StopIteration:
-                return
-            acc["env"] += time.perf_counter() - t0
-            yield data
+    class TimedStepper:  # the trainer's stepper (direct or lean), its next() timed as "env"
+        def __init__(self, stepper):
+            self.stepper = stepper
 
-    T.DirectStepper.__iter__ = timed_iter
+        def __getattr__(self, name):
+            return getattr(self.stepper, name)
+
+        def __iter__(self):
+            frames = iter(self.stepper)
+            while True:
+                t0 = time.perf_counter()
+                try:
+                    data = next(frames)
+                except StopIteration:
+                    return
+                acc["env"] += time.perf_counter() - t0
+                yield data
+
+    trainer._stepper = lambda *args: TimedStepper(make_stepper(*args))
     for _ in range(repeats):
         acc.clear()
         trainer.cfg.total_steps = trainer.env_steps + steps
@@ -81,7 +88,7 @@ def time_loop(trainer, repeats: int = 3, steps: int = 500) -> None:
         parts = "  ".join(f"{k} {v / steps * 1e3:.2f}" for k, v in acc.items())
         print(f"{trainer.steps_per_second:.1f} env steps/s; ms per env step: {total / steps * 1e3:.2f} = "
               f"{parts}  rest {(total - sum(acc.values())) / steps * 1e3:.2f}", flush=True)
-    T.DirectStepper.__iter__ = iterate
+    trainer._stepper = make_stepper
 
 
 def time_parts(trainer) -> None:
@@ -238,8 +245,9 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         trainer = build_trainer(args.loop, "Hopper-v5", args.setting, 1000, args.threads, tmp)
-        if args.what == "loop" and trainer.cfg.collector != "direct":
-            raise SystemExit("loop times the direct stepper: use a setting with trainer.collector=direct")
+        if args.what == "loop" and trainer.cfg.collector not in ("direct", "lean"):
+            raise SystemExit("loop times the trainer's own stepper: use a setting with "
+                             "trainer.collector=direct or lean")
         trainer.cfg.total_steps = 1100  # random steps, then updates that compile
         trainer.train()
         {"loop": time_loop, "parts": time_parts, "profile": profile,

@@ -131,6 +131,58 @@ def test_fast_exploration_policy_gives_the_actor_modules_transitions():
     assert make_agent(make_env("Pendulum-v1"), AgentConfig(hidden=(8, 8))).fast_policy_explore is None
 
 
+@pytest.mark.parametrize("env_id,absorbing_steps", [("Hopper-v5", None), ("Hopper-v5", 1),
+                                                     ("Hopper-v5", 3), ("Pendulum-v1", None)])
+def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing_steps):
+    """LeanStepper (make_env's transforms written out over the gymnasium env) against
+    DirectStepper (TorchRL's env step), bit for bit: Hopper's random actions end episodes by
+    termination every ~20 steps (with absorbing states: s_a, then s_a -> s_a until truncation),
+    Pendulum's by truncation at 200; random warm-up, then SAC's sampled policy."""
+    from airl_torchrl.envs.lean import LeanStepper
+    from airl_torchrl.transforms import AbsorbingState
+
+    def transitions(stepper):
+        torch.manual_seed(0)
+        transforms = [] if absorbing_steps is None else [AbsorbingState(absorbing_steps=absorbing_steps)]
+        env = make_env(env_id, seed=0, transforms=transforms)
+        agent = make_agent(env, AgentConfig(hidden=(16, 16), sac_loss="fast"))
+        torch.manual_seed(1)
+        out = torch.stack(list(stepper(env, agent.fast_policy_explore, 260, 30)))
+        return out, env
+
+    (a, env), (b, _) = transitions(LeanStepper), transitions(DirectStepper)
+    assert set(a.keys(True, True)) == set(env.fake_tensordict().keys(True, True))
+    for key in b.keys(True, True):  # every env key: observations, rewards, flags, counters
+        assert a[key].dtype == b[key].dtype and torch.equal(a[key], b[key]), key
+    assert a["next", "done"].sum() >= (1 if env_id == "Pendulum-v1" else 5)  # past resets
+    if absorbing_steps is not None:  # the absorbing path did run: s_a -> s_a transitions
+        assert (a["next", "absorbing_count"] == absorbing_steps).sum() >= 2
+    assert a["action"][30:].std() > 0.1  # the policy's samples past the warm-up
+
+
+def test_lean_stepping_refuses_other_envs_and_the_trainer_falls_back(tmp_path):
+    from torchrl.envs import GymEnv, RewardScaling
+
+    from airl_torchrl.envs.lean import LeanStepper, LeanUnsupported
+    from airl_torchrl.trainer import Trainer, TrainerConfig
+
+    with pytest.raises(LeanUnsupported, match="not a TransformedEnv over a GymEnv"):
+        LeanStepper(GymEnv("Pendulum-v1"), lambda td: td, 10)
+    env = make_env("Pendulum-v1", seed=0)
+    env.append_transform(RewardScaling(100.0, 1.0))  # Pendulum's own rewards are <= 0
+    with pytest.raises(LeanUnsupported, match="RewardScaling"):
+        LeanStepper(env, lambda td: td, 10)
+    agent = make_agent(env, AgentConfig(hidden=(16, 16)))
+    cfg = TrainerConfig(total_steps=60, warmup_steps=50, batch_size=16, eval_every=60,
+                        eval_episodes=1, progress=False, collector="lean", save_buffer=False)
+    trainer = Trainer(cfg, env, make_env("Pendulum-v1", seed=1), agent, tmp_path)
+    with pytest.warns(UserWarning, match="stepped as with collector='direct'"):
+        trainer.train()
+    assert len(trainer.replay_buffer) == 60 and agent.num_updates == 11
+    # the shifted rewards came through TorchRL's step: the fallback stepped the env as given
+    assert trainer.replay_buffer[:]["next", "reward"].min() > 80
+
+
 def test_direct_stepping_refuses_a_batched_env():
     from torchrl.envs import SerialEnv
 

@@ -69,7 +69,7 @@ trainer:
   checkpoint_every: null
   log_every: 1000
   frames_per_batch: 1
-  collector: direct      # direct (step the env in the loop: the Collector's transitions, 1.1x faster) | torchrl (a TorchRL Collector)
+  collector: lean        # lean (the gymnasium env stepped directly, make_env's transforms written out: direct's transitions, ~0.5 ms less per step; other envs: as direct) | direct (step the TorchRL env in the loop: the Collector's transitions, 1.1x faster) | torchrl (a TorchRL Collector)
   store: update_keys     # update_keys (the buffer keeps what the losses and D read) | all (every key of a transition)
   progress: true
   save_buffer: true     # checkpoints carry the replay buffer (needed to resume)

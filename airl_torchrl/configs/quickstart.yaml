@@ -15,7 +15,7 @@ trainer:
   warmup_steps: 3000
   eval_every: 2500
   eval_episodes: 10
-  collector: direct  # the Collector's transitions without its per-step overhead
+  collector: lean  # the Collector's transitions, the gymnasium env stepped directly (docs/performance.md)
   save_buffer: false
 transfer:
   trainer:

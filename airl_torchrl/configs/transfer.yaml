@@ -20,6 +20,8 @@ transfer:
     schedule: step        # more with +transfer.trainer.KEY=VALUE
     total_steps: null
     warmup_steps: null
+    collector: direct     # the learned reward is a TorchRL env transform: the lean stepper
+                          # (make_env's transforms only) would step it as direct anyway
 seeds: [0]
 logger:
   group: transfer
