@@ -9,8 +9,8 @@ Each builds the loop of ``recipes/bench_loops.py`` (Hopper-v5, batch 256, 256x25
 runs 1,000 random steps and 100 updates (compiling where compiling), then:
   loop     times the trainer's env iterator, buffer writes and each update phase over 3 x 500
            steps (ms per env step; "rest": the loop's own bookkeeping)
-  parts    ms per call of the pieces: sampling, the update, the env step with the policy, the
-           buffer's add, D's phase (AIRL / DAC loops)
+  parts    ms per call of the pieces: sampling, the update, the env step with the policy (the
+           trainer's stepper), the buffer's add, D's phase (AIRL / DAC loops)
   profile  torch.profiler's table of 100 agent updates (and, for AIRL / DAC, 100 D updates)
            on pre-sampled batches (``--kernels``: inductor's kernels by name)
   pair     D's and the SAC update one after the other (2 threads) against at once in two
@@ -94,14 +94,10 @@ def time_loop(trainer, repeats: int = 3, steps: int = 500) -> None:
 def time_parts(trainer) -> None:
     agent, rb = trainer.agent, trainer.replay_buffer
     rows = {"sample": rb.sample, "update (sample + agent.update)": lambda: agent.update(rb.sample())}
-    td = {"td": trainer.env.reset()}
     policy = agent.fast_policy_explore or agent.policy_explore
-
-    def env_step():
-        with torch.no_grad():
-            _, td["td"] = trainer.env.step_and_maybe_reset(policy(td["td"]))
-
-    rows["env step with the policy"] = env_step
+    # the trainer's own stepper (direct or lean), with the policy from the first step on
+    frames = iter(trainer._stepper(policy, 10**9, 0))
+    rows["env step with the policy"] = lambda: next(frames)
     one = rb.storage[0]
     rows["buffer add (one transition)"] = lambda: rb.add(one)
     if len(trainer.phases) > 1:
