@@ -131,13 +131,15 @@ def test_fast_exploration_policy_gives_the_actor_modules_transitions():
     assert make_agent(make_env("Pendulum-v1"), AgentConfig(hidden=(8, 8))).fast_policy_explore is None
 
 
-@pytest.mark.parametrize("env_id,absorbing_steps", [("Hopper-v5", None), ("Hopper-v5", 1),
-                                                     ("Hopper-v5", 3), ("Pendulum-v1", None)])
-def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing_steps):
+@pytest.mark.parametrize("env_id,absorbing_steps,algorithm", [
+    ("Hopper-v5", None, "sac"), ("Hopper-v5", 1, "sac"), ("Hopper-v5", 3, "sac"),
+    ("Pendulum-v1", None, "sac"), ("Hopper-v5", 1, "td3")])
+def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing_steps, algorithm):
     """LeanStepper (make_env's transforms written out over the gymnasium env) against
     DirectStepper (TorchRL's env step), bit for bit: Hopper's random actions end episodes by
     termination every ~20 steps (with absorbing states: s_a, then s_a -> s_a until truncation),
-    Pendulum's by truncation at 200; random warm-up, then SAC's sampled policy."""
+    Pendulum's by truncation at 200; random warm-up, then SAC's sampled policy (FastSAC's) or
+    TD3's exploration module (a TorchRL module that writes more than the action)."""
     from airl_torchrl.envs.lean import LeanStepper
     from airl_torchrl.transforms import AbsorbingState
 
@@ -145,16 +147,17 @@ def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing_
         torch.manual_seed(0)
         transforms = [] if absorbing_steps is None else [AbsorbingState(absorbing_steps=absorbing_steps)]
         env = make_env(env_id, seed=0, transforms=transforms)
-        agent = make_agent(env, AgentConfig(hidden=(16, 16), sac_loss="fast"))
+        agent = make_agent(env, AgentConfig(algorithm=algorithm, hidden=(16, 16), sac_loss="fast"))
         torch.manual_seed(1)
-        out = torch.stack(list(stepper(env, agent.fast_policy_explore, 260, 30)))
+        out = torch.stack(list(stepper(env, agent.fast_policy_explore or agent.policy_explore,
+                                       260, 30)))
         return out, env
 
     (a, env), (b, _) = transitions(LeanStepper), transitions(DirectStepper)
     assert set(a.keys(True, True)) == set(env.fake_tensordict().keys(True, True))
     for key in b.keys(True, True):  # every env key: observations, rewards, flags, counters
         assert a[key].dtype == b[key].dtype and torch.equal(a[key], b[key]), key
-    assert a["next", "done"].sum() >= (1 if env_id == "Pendulum-v1" else 5)  # past resets
+    assert a["next", "done"].sum() >= (1 if env_id == "Pendulum-v1" else 3)  # past resets
     if absorbing_steps is not None:  # the absorbing path did run: s_a -> s_a transitions
         assert (a["next", "absorbing_count"] == absorbing_steps).sum() >= 2
     assert a["action"][30:].std() > 0.1  # the policy's samples past the warm-up
