@@ -121,8 +121,8 @@ class DirectStepper:
 
     def __init__(self, env: EnvBase, policy: Callable, total_frames: int, random_frames: int = 0):
         if tuple(env.batch_size):
-            raise ValueError(f"collector='direct' steps one unbatched env; this env has batch size "
-                             f"{tuple(env.batch_size)} (use collector='torchrl')")
+            raise ValueError(f"collector='direct' or 'lean' steps one unbatched env; this env has "
+                             f"batch size {tuple(env.batch_size)} (use collector='torchrl')")
         self.env, self.policy = env, policy
         self.total_frames, self.random_frames = total_frames, random_frames
         self.keys = list(env.fake_tensordict().keys(True, True))
@@ -330,8 +330,8 @@ class Trainer:
                 return LeanStepper(self.env, policy, frames, random_frames)
             except LeanUnsupported as err:
                 if not self._lean_warned:
-                    warnings.warn(f"collector='lean' steps make_env's envs only ({err}); this env "
-                                  "is stepped as with collector='direct'", stacklevel=3)
+                    warnings.warn(f"collector='lean' cannot step this env ({err}); it is stepped "
+                                  "as with collector='direct'", stacklevel=3)
                     self._lean_warned = True
         return DirectStepper(self.env, policy, frames, random_frames)
 

@@ -1,6 +1,7 @@
 """Every speed-up of docs/performance.md gives the plain path's numbers on a fixed batch
 (within bf16's tolerance where bf16 is used). No timing here: timing is the benchmark's job."""
 import copy
+import warnings
 
 import pytest
 import torch
@@ -131,22 +132,60 @@ def test_fast_exploration_policy_gives_the_actor_modules_transitions():
     assert make_agent(make_env("Pendulum-v1"), AgentConfig(hidden=(8, 8))).fast_policy_explore is None
 
 
-@pytest.mark.parametrize("env_id,absorbing_steps,algorithm", [
-    ("Hopper-v5", None, "sac"), ("Hopper-v5", 1, "sac"), ("Hopper-v5", 3, "sac"),
-    ("Pendulum-v1", None, "sac"), ("Hopper-v5", 1, "td3")])
-def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing_steps, algorithm):
+class _ToyFloat64Env:
+    """A gymnasium env with float64 observations and actions and a reward on the action
+    (DoubleToFloat's inverse hands it float64 actions); random-walk terminations."""
+
+    @staticmethod
+    def make():
+        import gymnasium as gym
+        import numpy as np
+
+        class Toy(gym.Env):
+            observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float64)
+            action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float64)
+
+            def reset(self, seed=None, options=None):
+                super().reset(seed=seed)
+                self.x = self.np_random.normal(size=2)
+                return self.x.copy(), {}
+
+            def step(self, a):
+                self.x = self.x + 0.3 * self.np_random.normal(size=2) + 0.1 * a[0]
+                return self.x.copy(), float(-np.square(a).sum() / 3.0), bool(abs(self.x[0]) > 2), False, {}
+
+        if "AirlTorchrlToyF64-v0" not in gym.registry:
+            gym.register("AirlTorchrlToyF64-v0", entry_point=lambda: Toy(), max_episode_steps=25)
+        return "AirlTorchrlToyF64-v0"
+
+
+NO_ABSORBING = "none"
+
+
+@pytest.mark.parametrize("env_id,absorbing,max_steps,algorithm", [
+    ("Hopper-v5", NO_ABSORBING, None, "sac"), ("Hopper-v5", 1, None, "sac"),
+    ("Hopper-v5", 3, None, "sac"), ("Pendulum-v1", NO_ABSORBING, None, "sac"),
+    ("Hopper-v5", 1, None, "td3"),
+    # the time limit inside the absorbing phase: s_a until truncation, or 2 steps of it
+    ("Hopper-v5", None, 40, "sac"), ("Hopper-v5", 2, 40, "sac"),
+    ("toy_float64", NO_ABSORBING, None, "sac"), ("toy_float64", 1, None, "sac")])
+def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing, max_steps, algorithm):
     """LeanStepper (make_env's transforms written out over the gymnasium env) against
     DirectStepper (TorchRL's env step), bit for bit: Hopper's random actions end episodes by
     termination every ~20 steps (with absorbing states: s_a, then s_a -> s_a until truncation),
-    Pendulum's by truncation at 200; random warm-up, then SAC's sampled policy (FastSAC's) or
-    TD3's exploration module (a TorchRL module that writes more than the action)."""
+    Pendulum's by truncation at 200, a toy env's float64 actions enter its reward; random
+    warm-up, then FastSAC's sampled policy or TD3's exploration module (a TorchRL module that
+    writes more than the action)."""
     from airl_torchrl.envs.lean import LeanStepper
     from airl_torchrl.transforms import AbsorbingState
 
+    env_id = _ToyFloat64Env.make() if env_id == "toy_float64" else env_id
+    kwargs = {} if max_steps is None else {"max_episode_steps": max_steps}
+
     def transitions(stepper):
         torch.manual_seed(0)
-        transforms = [] if absorbing_steps is None else [AbsorbingState(absorbing_steps=absorbing_steps)]
-        env = make_env(env_id, seed=0, transforms=transforms)
+        transforms = [] if absorbing == NO_ABSORBING else [AbsorbingState(absorbing_steps=absorbing)]
+        env = make_env(env_id, seed=0, transforms=transforms, **kwargs)
         agent = make_agent(env, AgentConfig(algorithm=algorithm, hidden=(16, 16), sac_loss="fast"))
         torch.manual_seed(1)
         out = torch.stack(list(stepper(env, agent.fast_policy_explore or agent.policy_explore,
@@ -158,19 +197,53 @@ def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing_
     for key in b.keys(True, True):  # every env key: observations, rewards, flags, counters
         assert a[key].dtype == b[key].dtype and torch.equal(a[key], b[key]), key
     assert a["next", "done"].sum() >= (1 if env_id == "Pendulum-v1" else 3)  # past resets
-    if absorbing_steps is not None:  # the absorbing path did run: s_a -> s_a transitions
-        assert (a["next", "absorbing_count"] == absorbing_steps).sum() >= 2
-    assert a["action"][30:].std() > 0.1  # the policy's samples past the warm-up
+    if absorbing not in (NO_ABSORBING, None):  # the absorbing path did run: s_a -> s_a
+        assert (a["next", "absorbing_count"] == absorbing).sum() >= 2
+    if max_steps is not None:  # some episodes ended by the time limit inside s_a
+        assert (a["next", "truncated"] & (a["absorbing_count"] > 0)).any()
+        assert (a["next", "absorbing_count"] > 2).any() == (absorbing is None)
+    assert a["action"][30:].std() > 0.1  # the policy's actions past the warm-up
+
+
+def test_lean_stepping_hands_a_stateful_policy_what_step_mdp_does():
+    """What a policy wrote at the previous step (its action, its own memory) is in its next
+    input, across resets too, as TorchRL's step_mdp keeps it."""
+    from airl_torchrl.envs.lean import LeanStepper
+
+    def run(stepper):
+        env = make_env("Hopper-v5", seed=0)
+        seen = []
+
+        def policy(td):
+            memory = td.get("memory", None)
+            seen.append((-1 if memory is None else int(memory), "action" in td.keys()))
+            td.set("memory", torch.zeros((), dtype=torch.int64) if memory is None else memory + 1)
+            return td.set("action", env.action_spec.rand())
+        torch.manual_seed(0)
+        out = torch.stack(list(stepper(env, policy, 120, 5)))
+        return out, seen
+
+    (a, seen_a), (b, seen_b) = run(LeanStepper), run(DirectStepper)
+    assert seen_a == seen_b and seen_a[0] == (-1, True) and seen_a[-1] == (113, True)
+    assert b["next", "done"].sum() >= 2  # the memory carried across resets
+    for key in b.keys(True, True):
+        assert torch.equal(a[key], b[key]), key
 
 
 def test_lean_stepping_refuses_other_envs_and_the_trainer_falls_back(tmp_path):
-    from torchrl.envs import GymEnv, RewardScaling
+    from torchrl.envs import (Compose, DoubleToFloat, GymEnv, InitTracker, RewardScaling,
+                              RewardSum, StepCounter, TransformedEnv)
 
     from airl_torchrl.envs.lean import LeanStepper, LeanUnsupported
     from airl_torchrl.trainer import Trainer, TrainerConfig
 
     with pytest.raises(LeanUnsupported, match="not a TransformedEnv over a GymEnv"):
         LeanStepper(GymEnv("Pendulum-v1"), lambda td: td, 10)
+    for base, counter, match in ((GymEnv("Pendulum-v1", frame_skip=2), StepCounter(), "frame skip"),
+                                 (GymEnv("Pendulum-v1"), StepCounter(max_steps=50), "step limit")):
+        odd = TransformedEnv(base, Compose(DoubleToFloat(), counter, RewardSum(), InitTracker()))
+        with pytest.raises(LeanUnsupported, match=match):
+            LeanStepper(odd, lambda td: td, 10)
     env = make_env("Pendulum-v1", seed=0)
     env.append_transform(RewardScaling(100.0, 1.0))  # Pendulum's own rewards are <= 0
     with pytest.raises(LeanUnsupported, match="RewardScaling"):
@@ -184,6 +257,15 @@ def test_lean_stepping_refuses_other_envs_and_the_trainer_falls_back(tmp_path):
     assert len(trainer.replay_buffer) == 60 and agent.num_updates == 11
     # the shifted rewards came through TorchRL's step: the fallback stepped the env as given
     assert trainer.replay_buffer[:]["next", "reward"].min() > 80
+    # a make_env env: the lean stepper, silently
+    env = make_env("Pendulum-v1", seed=0)
+    trainer = Trainer(cfg, env, make_env("Pendulum-v1", seed=1),
+                      make_agent(env, AgentConfig(hidden=(16, 16))), tmp_path / "lean")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        assert isinstance(trainer._stepper(trainer.agent.policy_explore, 1, 0), LeanStepper)
+        trainer.train()
+    assert len(trainer.replay_buffer) == 60
 
 
 def test_direct_stepping_refuses_a_batched_env():

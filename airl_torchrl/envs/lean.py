@@ -1,16 +1,18 @@
 """Stepping the gymnasium env beneath a :func:`~airl_torchrl.envs.make_env` env directly: the
 trainer's ``collector="lean"``.
 
-Why: a TorchRL env step (spec encoding, the transforms' hooks, done completion, ``step_mdp``,
-the reset check) costs ~0.9 ms on a CPU, against ~0.15 ms for the gymnasium step beneath it
-(docs/performance.md, fifteenth session); in a SAC loop with one update per env step that is
-~10 % of the step.
+Why: a TorchRL env step spends most of its time around the gymnasium step (spec encoding, the
+transforms' hooks, done completion, ``step_mdp``, the reset check). Stepping the gymnasium env
+directly saves ~0.4-0.55 ms per env step on a CPU, ~7 % of a SAC loop with one update per env
+step (docs/performance.md, fifteenth session).
 
 :class:`LeanStepper` writes out what make_env's transforms do to a step, for exactly that
 composition: ``DoubleToFloat`` (float32 observations and rewards), optionally
 :class:`~airl_torchrl.transforms.absorbing.AbsorbingState`, ``StepCounter`` (no step limit),
 ``RewardSum`` (``episode_reward``) and ``InitTracker`` (``is_init``). It yields what
-:class:`~airl_torchrl.trainer.DirectStepper` yields, bit for bit (tests/test_speedups.py).
+:class:`~airl_torchrl.trainer.DirectStepper` yields, bit for bit (tests/test_speedups.py), and
+hands the policy what TorchRL's ``step_mdp`` would: the env's entries and whatever the policy
+wrote at the previous step (its last action, a stateful policy's memory).
 :func:`lean_plan` refuses every other env with :class:`LeanUnsupported`, saying why; the
 trainer then steps that env with ``DirectStepper``.
 """
@@ -33,9 +35,10 @@ from torchrl.envs import (
 )
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from airl_torchrl.transforms.absorbing import AbsorbingState
+from airl_torchrl.transforms.absorbing import AbsorbingState, absorbing_indicator
 
 OBS, ACTION = "observation", "action"
+FLAGS = ("done", "terminated", "truncated")
 
 
 class LeanUnsupported(ValueError):
@@ -82,7 +85,7 @@ def lean_plan(env: EnvBase) -> tuple[gym.Env, AbsorbingState | None]:
 
 
 def _expected_dtypes(absorbing: bool) -> dict:
-    flags = {k: torch.bool for k in ("done", "terminated", "truncated")}
+    flags = {k: torch.bool for k in FLAGS}
     state = {OBS: torch.float32, "step_count": torch.int64, "episode_reward": torch.float32,
              "is_init": torch.bool, **flags}
     if absorbing:
@@ -103,6 +106,8 @@ class LeanStepper:
         self.absorbing_steps = absorbing.absorbing_steps if absorbing is not None else None
         self.env, self.policy = env, policy
         self.action_spec = env.action_spec
+        # DoubleToFloat's inverse: the action reaches gymnasium in the base env's dtype
+        self._gym_action_dtype = env.base_env.action_spec.dtype
         self.total_frames, self.random_frames = total_frames, random_frames
         n_obs = int(env.observation_spec[OBS].shape[-1])
         self._s_a = torch.zeros(n_obs)  # DAC's absorbing state: zeros, indicator 1
@@ -116,19 +121,20 @@ class LeanStepper:
         raw, _ = self.gym_env.reset()
         state = {OBS: self._obs(raw), "step_count": torch.zeros(1, dtype=torch.int64),
                  "episode_reward": torch.zeros(1), "is_init": torch.ones(1, dtype=torch.bool),
-                 **{k: torch.zeros(1, dtype=torch.bool) for k in ("done", "terminated", "truncated")}}
+                 **{k: torch.zeros(1, dtype=torch.bool) for k in FLAGS}}
         if self.absorbing:
             state[AbsorbingState.COUNT_KEY] = torch.zeros(1, dtype=torch.int64)
         return state
 
     def _step(self, state: dict, action: torch.Tensor) -> dict:
-        raw, reward, terminated, truncated, _ = self.gym_env.step(action.numpy())
+        raw, reward, terminated, truncated, _ = self.gym_env.step(
+            action.to(self._gym_action_dtype).numpy())
         terminated, truncated = bool(terminated), bool(truncated)
         obs = self._obs(raw)
-        reward = torch.tensor([reward], dtype=torch.float32)
+        reward = torch.tensor([0.0 if reward is None else reward], dtype=torch.float32)
         nxt = {}
         if self.absorbing:  # AbsorbingState._step, on one transition
-            was_absorbing = bool(state[OBS][-1] > 0.5)
+            was_absorbing = bool(absorbing_indicator(state[OBS]))
             if was_absorbing or terminated:  # real terminal -> s_a; s_a -> s_a
                 obs = self._s_a.clone()
             count = state[AbsorbingState.COUNT_KEY] + 1 if was_absorbing else torch.zeros(
@@ -152,13 +158,17 @@ class LeanStepper:
     def __iter__(self):
         state = self._reset()
         keys = list(state)  # what carries over from t+1 to t: all but the reward
+        carry = {}  # what the policy (or the random warm-up) wrote, kept as step_mdp keeps it
         for frame in range(self.total_frames):
             # contexts only around the step: a generator must not hold them across its yield
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
                 if frame < self.random_frames:
                     action = self.action_spec.rand()
+                    carry = {**carry, ACTION: action}
                 else:
-                    action = self.policy(TensorDict(dict(state), [])).get(ACTION)
+                    out = self.policy(TensorDict({**carry, **state}, []))
+                    action = out.get(ACTION)
+                    carry = {k: out.get(k) for k in out.keys() if k not in state and k != "next"}
                 nxt = self._step(state, action)
             yield TensorDict({**state, ACTION: action, "next": TensorDict(nxt, [])}, [])
             state = self._reset() if bool(nxt["done"]) else {k: nxt[k] for k in keys}
