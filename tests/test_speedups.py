@@ -162,14 +162,17 @@ class _ToyFloat64Env:
 NO_ABSORBING = "none"
 
 
-@pytest.mark.parametrize("env_id,absorbing,max_steps,algorithm", [
-    ("Hopper-v5", NO_ABSORBING, None, "sac"), ("Hopper-v5", 1, None, "sac"),
-    ("Hopper-v5", 3, None, "sac"), ("Pendulum-v1", NO_ABSORBING, None, "sac"),
-    ("Hopper-v5", 1, None, "td3"),
+@pytest.mark.parametrize("env_id,absorbing,max_steps,algorithm,demo_starts", [
+    ("Hopper-v5", NO_ABSORBING, None, "sac", False), ("Hopper-v5", 1, None, "sac", False),
+    ("Hopper-v5", 3, None, "sac", False), ("Pendulum-v1", NO_ABSORBING, None, "sac", False),
+    ("Hopper-v5", 1, None, "td3", False),
     # the time limit inside the absorbing phase: s_a until truncation, or 2 steps of it
-    ("Hopper-v5", None, 40, "sac"), ("Hopper-v5", 2, 40, "sac"),
-    ("toy_float64", NO_ABSORBING, None, "sac"), ("toy_float64", 1, None, "sac")])
-def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing, max_steps, algorithm):
+    ("Hopper-v5", None, 40, "sac", False), ("Hopper-v5", 2, 40, "sac", False),
+    ("toy_float64", NO_ABSORBING, None, "sac", False), ("toy_float64", 1, None, "sac", False),
+    # half the episodes from demonstration states (the imitation recipes' demos.start_prob)
+    ("Hopper-v5", 1, None, "sac", True)])
+def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing, max_steps,
+                                                              algorithm, demo_starts):
     """LeanStepper (make_env's transforms written out over the gymnasium env) against
     DirectStepper (TorchRL's env step), bit for bit: Hopper's random actions end episodes by
     termination every ~20 steps (with absorbing states: s_a, then s_a -> s_a until truncation),
@@ -177,14 +180,17 @@ def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing,
     warm-up, then FastSAC's sampled policy or TD3's exploration module (a TorchRL module that
     writes more than the action)."""
     from airl_torchrl.envs.lean import LeanStepper
-    from airl_torchrl.transforms import AbsorbingState
+    from airl_torchrl.transforms import AbsorbingState, DemoStartStates
 
     env_id = _ToyFloat64Env.make() if env_id == "toy_float64" else env_id
     kwargs = {} if max_steps is None else {"max_episode_steps": max_steps}
+    states = make_env(env_id, seed=2).rollout(40)["observation"] if demo_starts else None
 
     def transitions(stepper):
         torch.manual_seed(0)
         transforms = [] if absorbing == NO_ABSORBING else [AbsorbingState(absorbing_steps=absorbing)]
+        if demo_starts:
+            transforms.insert(0, DemoStartStates(states, 0.5, generator=torch.Generator().manual_seed(5)))
         env = make_env(env_id, seed=0, transforms=transforms, **kwargs)
         agent = make_agent(env, AgentConfig(algorithm=algorithm, hidden=(16, 16), sac_loss="fast"))
         torch.manual_seed(1)
@@ -202,6 +208,9 @@ def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing,
     if max_steps is not None:  # some episodes ended by the time limit inside s_a
         assert (a["next", "truncated"] & (a["absorbing_count"] > 0)).any()
         assert (a["next", "absorbing_count"] > 2).any() == (absorbing is None)
+    if demo_starts:  # some episodes did start from a demonstration state
+        starts = a["observation"][a["is_init"].squeeze(-1), :-1]
+        assert (starts[:, None] == states[None]).all(-1).any(-1).sum() >= 2
     assert a["action"][30:].std() > 0.1  # the policy's actions past the warm-up
 
 

@@ -8,6 +8,7 @@ step (docs/performance.md, fifteenth session).
 
 :class:`LeanStepper` writes out what make_env's transforms do to a step, for exactly that
 composition: ``DoubleToFloat`` (float32 observations and rewards), optionally
+:class:`~airl_torchrl.transforms.DemoStartStates` (its own reset hook is called) and
 :class:`~airl_torchrl.transforms.absorbing.AbsorbingState`, ``StepCounter`` (no step limit),
 ``RewardSum`` (``episode_reward``) and ``InitTracker`` (``is_init``). It yields what
 :class:`~airl_torchrl.trainer.DirectStepper` yields, bit for bit (tests/test_speedups.py), and
@@ -36,6 +37,7 @@ from torchrl.envs import (
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from airl_torchrl.transforms.absorbing import AbsorbingState, absorbing_indicator
+from airl_torchrl.transforms.demo_start import DemoStartStates
 
 OBS, ACTION = "observation", "action"
 FLAGS = ("done", "terminated", "truncated")
@@ -50,9 +52,9 @@ def _transforms(env: TransformedEnv) -> list:
     return list(t) if isinstance(t, Compose) else [t]
 
 
-def lean_plan(env: EnvBase) -> tuple[gym.Env, AbsorbingState | None]:
-    """``(gymnasium env, AbsorbingState or None)`` of an env :class:`LeanStepper` can step;
-    raises :class:`LeanUnsupported` otherwise."""
+def lean_plan(env: EnvBase) -> tuple[gym.Env, AbsorbingState | None, DemoStartStates | None]:
+    """``(gymnasium env, AbsorbingState or None, DemoStartStates or None)`` of an env
+    :class:`LeanStepper` can step; raises :class:`LeanUnsupported` otherwise."""
     if not (isinstance(env, TransformedEnv) and type(env.base_env) is GymEnv):
         raise LeanUnsupported(f"not a TransformedEnv over a GymEnv: {type(env).__name__}")
     base = env.base_env
@@ -64,6 +66,9 @@ def lean_plan(env: EnvBase) -> tuple[gym.Env, AbsorbingState | None]:
     if not isinstance(gym_env.observation_space, gym.spaces.Box):
         raise LeanUnsupported("a non-Box observation space")
     transforms = _transforms(env)
+    # the imitation recipes' order: DoubleToFloat, [DemoStartStates], [AbsorbingState], ...
+    demo_start = transforms.pop(1) if (len(transforms) > 1
+                                       and type(transforms[1]) is DemoStartStates) else None
     absorbing = transforms.pop(1) if (len(transforms) > 1
                                       and type(transforms[1]) is AbsorbingState) else None
     kinds = [type(t) for t in transforms]
@@ -73,15 +78,16 @@ def lean_plan(env: EnvBase) -> tuple[gym.Env, AbsorbingState | None]:
     counter = transforms[1]
     if counter.max_steps is not None:
         raise LeanUnsupported("a StepCounter with a step limit")
-    if absorbing is not None and absorbing.obs_key != OBS:
-        raise LeanUnsupported(f"absorbing states on {absorbing.obs_key!r}")
+    for t in (absorbing, demo_start):
+        if t is not None and t.obs_key != OBS:
+            raise LeanUnsupported(f"{type(t).__name__} on {t.obs_key!r}")
     # the keys and dtypes this stepper writes must be the env's, entry for entry
     fake = env.fake_tensordict()
     expected = _expected_dtypes(absorbing is not None)
     actual = {k: v.dtype for k, v in fake.items(True, True)}
     if actual != expected:
         raise LeanUnsupported(f"the env's entries {actual} are not make_env's {expected}")
-    return gym_env, absorbing
+    return gym_env, absorbing, demo_start
 
 
 def _expected_dtypes(absorbing: bool) -> dict:
@@ -101,7 +107,7 @@ class LeanStepper:
     the action), from the gymnasium env beneath ``env`` (see the module docstring)."""
 
     def __init__(self, env: EnvBase, policy: Callable, total_frames: int, random_frames: int = 0):
-        self.gym_env, absorbing = lean_plan(env)
+        self.gym_env, absorbing, self.demo_start = lean_plan(env)
         self.absorbing = absorbing is not None
         self.absorbing_steps = absorbing.absorbing_steps if absorbing is not None else None
         self.env, self.policy = env, policy
@@ -114,12 +120,18 @@ class LeanStepper:
         self._s_a[-1] = 1.0
 
     def _obs(self, raw) -> torch.Tensor:
-        obs = torch.tensor(raw, dtype=torch.float32)  # DoubleToFloat; a copy of gym's array
+        # DoubleToFloat; a copy of gym's array
+        return self._with_indicator(torch.tensor(raw, dtype=torch.float32))
+
+    def _with_indicator(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.cat([obs, obs.new_zeros(1)]) if self.absorbing else obs
 
     def _reset(self) -> dict:
         raw, _ = self.gym_env.reset()
-        state = {OBS: self._obs(raw), "step_count": torch.zeros(1, dtype=torch.int64),
+        obs = torch.tensor(raw, dtype=torch.float32)
+        if self.demo_start is not None:  # its own reset hook: the same draws, the same state
+            obs = self.demo_start._reset(None, TensorDict({OBS: obs}, [])).get(OBS)
+        state = {OBS: self._with_indicator(obs), "step_count": torch.zeros(1, dtype=torch.int64),
                  "episode_reward": torch.zeros(1), "is_init": torch.ones(1, dtype=torch.bool),
                  **{k: torch.zeros(1, dtype=torch.bool) for k in FLAGS}}
         if self.absorbing:
