@@ -236,3 +236,15 @@ def test_discriminator_update_with_manual_backward(fast_actor):
     assert update._forward_backward == update._forward_backward_eager
     with pytest.raises(ValueError, match="Tanh or ReLU"):
         elu.forward_backward(batch)
+
+
+def test_tanh_by_sigmoid_is_tanh_to_float_rounding():
+    """D's written-out pass computes tanh as 2 sigmoid(2x) - 1 (faster on some CPUs): within
+    2e-7 of tanh everywhere, exactly +-1 far out, odd."""
+    from airl_torchrl.modules.networks import PENALTY_TANH, tanh_by_sigmoid
+
+    assert PENALTY_TANH is tanh_by_sigmoid
+    x = torch.cat([torch.linspace(-30, 30, 100001), torch.tensor([0.0, 1e-8, -1e-8, 1e-3])])
+    ref = torch.tanh(x.double())
+    assert float((tanh_by_sigmoid(x).double() - ref).abs().max()) < 2e-7
+    assert tanh_by_sigmoid(torch.tensor([-30.0, 30.0])).tolist() == [-1.0, 1.0]

@@ -61,6 +61,17 @@ def mlp_with_input_grad(mlp: nn.Sequential, x: torch.Tensor) -> tuple[torch.Tens
 
 
 
+def tanh_by_sigmoid(x: torch.Tensor) -> torch.Tensor:
+    """tanh(x) = 2 sigmoid(2x) - 1, within 2e-7 of ``torch.tanh``. Why: ``torch.tanh`` is slow on
+    some CPUs, eagerly and in inductor's kernels alike (an AMD EPYC with AVX-512: 371 against
+    151 us eagerly, 324 against 162 compiled, on D's [1536, 100]; docs/performance.md)."""
+    return 2 * torch.sigmoid(2 * x) - 1
+
+
+# the tanh of the written-out discriminator pass (MLPPenaltyGrads)
+PENALTY_TANH = tanh_by_sigmoid
+
+
 class MLPPenaltyGrads:
     """The parameter gradients of ``sum_b a_b y_b + sum_b v_b . dy_b/dx_b`` for a Tanh / ReLU MLP
     ``y = mlp(x)`` with one output, written out (no autograd): what a discriminator loss built
@@ -91,7 +102,7 @@ class MLPPenaltyGrads:
         for lin in self.linears[:-1]:
             p = torch.addmm(lin.bias, h, lin.weight.t())
             if self.tanh:
-                h = torch.tanh(p)
+                h = PENALTY_TANH(p)
                 self.ds.append(1 - h * h)
             else:
                 h = torch.relu(p)
