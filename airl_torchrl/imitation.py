@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import torch
-from tensordict import TensorDict, unravel_key
+from tensordict import TensorDict, TensorDictBase, unravel_key
+from torchrl.data.replay_buffers.samplers import RandomSampler
 
 from airl_torchrl.agents import save_policy, set_fused
 from airl_torchrl.artifacts import demos_path
@@ -222,13 +223,23 @@ class DiscriminatorUpdate:
         age = torch.randint(self.policy_window, (self.batch_size,))  # 0: the newest
         return (self.policy_buffer._writer._cursor - 1 - age) % n
 
+    def expert_batch(self) -> TensorDictBase:
+        """A uniform expert batch. A buffer with TorchRL's ``RandomSampler`` and no transform
+        (what :func:`build_imitation_run` makes) is read from its storage directly, with the
+        sampler's own draw (``torch.randint`` over the storage): the same batch as ``sample``,
+        ~0.1 ms sooner (docs/performance.md, sixteenth session). Any other buffer: ``sample``."""
+        eb = self.expert_buffer
+        if type(eb._sampler) is RandomSampler and not len(eb._transform) and eb.storage._rng is None:
+            return eb.storage[torch.randint(len(eb), (self.batch_size,))]
+        return eb.sample(self.batch_size)
+
     def __call__(self):
         if self.max_updates is not None and self.steps_taken >= self.max_updates:
             return None  # D is frozen: nothing to train or log
         # the policy batch is read from the storage directly: the generator's buffer would
         # relabel it with LearnedReward, which D does not use
         idx = self.policy_indices()
-        batch = TensorDict({"expert": self.expert_buffer.sample(self.batch_size),
+        batch = TensorDict({"expert": self.expert_batch(),
                             "policy": self.policy_buffer.storage[idx]}, [])
         name, step = type(self.loss).__name__, self.updates
         self.optimizer.zero_grad(set_to_none=True)
@@ -292,8 +303,13 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     # the generator's buffer relabels every sampled batch with the current discriminator
     tcfg = p.trainer_cfg
     replay_buffer = make_replay_buffer(tcfg.buffer_size, tcfg.batch_size, device)
-    replay_buffer.append_transform(LearnedReward(loss.reward))
-    expert_buffer = expert.replay_buffer(dcfg.batch_size, device=device)
+    # the relabeling runs on every sampled batch, of one size: compiled with D, one graph
+    reward_fn = torch.compile(loss.reward, dynamic=False) if dcfg.compile else loss.reward
+    replay_buffer.append_transform(LearnedReward(reward_fn))
+    # only what D reads of the expert's transitions (and DAC's weights): a narrower gather
+    expert_keys = [k[1:] for k in map(unravel_key, loss.in_keys) if k[0] == "expert"]
+    expert_buffer = expert.replay_buffer(dcfg.batch_size, device=device,
+                                         keys=[*expert_keys, loss.tensor_keys.weight])
     disc_update = DiscriminatorUpdate(loss, disc_opt, expert_buffer, replay_buffer, dcfg.batch_size,
                                       dcfg.policy_window, dcfg.max_updates, dcfg.compile,
                                       dcfg.backward)

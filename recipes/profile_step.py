@@ -39,7 +39,7 @@ from bench_loops import LEVERS, LOOPS, build_trainer, per_call_ms  # noqa: E402
 
 def d_batch(update) -> TensorDict:
     """A batch as DiscriminatorUpdate samples it."""
-    return TensorDict({"expert": update.expert_buffer.sample(update.batch_size),
+    return TensorDict({"expert": update.expert_batch(),
                        "policy": update.policy_buffer.storage[update.policy_indices()]}, [])
 
 

@@ -63,6 +63,12 @@ def test_round_trip_and_replay_buffer(maze_demos, tmp_path):
     torch.testing.assert_close(demos.data["observation"].clone(), data["observation"])
     rb = demos.replay_buffer(batch_size=32)
     assert len(rb) == 300 and rb.sample().shape == (32,)
+    # only the keys asked for (those present): what a discriminator reads
+    narrow = demos.replay_buffer(batch_size=8, keys=["observation", ("next", "observation"),
+                                                     "weight"]).sample()
+    assert set(narrow.keys(True, True)) == {"observation", ("next", "observation"), "index"}
+    with pytest.raises(ValueError, match="none of the keys"):
+        demos.replay_buffer(batch_size=8, keys=["not_there"])
 
 
 def test_existing_dataset_is_not_overwritten(maze_demos, tmp_path):

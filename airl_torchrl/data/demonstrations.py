@@ -60,13 +60,21 @@ class Demonstrations:
         return int(self.data.shape[0])
 
     def replay_buffer(self, batch_size: int, transform=None,
-                      device: str | torch.device = "cpu") -> TensorDictReplayBuffer:
-        """The demonstrations as a TorchRL replay buffer (loaded into memory)."""
+                      device: str | torch.device = "cpu",
+                      keys: Sequence | None = None) -> TensorDictReplayBuffer:
+        """The demonstrations as a TorchRL replay buffer (loaded into memory); ``keys``: only
+        these entries (those present), e.g. what a discriminator reads: a sampled batch then
+        gathers 5 leaves instead of 11."""
         if batch_size <= 0:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
+        data = self.data.to_tensordict()  # an in-memory copy
+        if keys is not None:
+            data = data.select(*keys, strict=False)
+            if data.is_empty():
+                raise ValueError(f"none of the keys {list(keys)} is in the demonstrations")
         rb = TensorDictReplayBuffer(storage=LazyTensorStorage(self.num_transitions, device=device),
                                     batch_size=batch_size, transform=transform)
-        rb.extend(self.data.to_tensordict())  # an in-memory copy
+        rb.extend(data)
         return rb
 
     def check_env(self, env: EnvBase) -> None:
