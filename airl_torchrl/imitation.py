@@ -229,7 +229,9 @@ class DiscriminatorUpdate:
         sampler's own draw (``torch.randint`` over the storage): the same batch as ``sample``,
         ~0.1 ms sooner (docs/performance.md, sixteenth session). Any other buffer: ``sample``."""
         eb = self.expert_buffer
-        if type(eb._sampler) is RandomSampler and not len(eb._transform) and eb.storage._rng is None:
+        transform = getattr(eb, "_transform", None)
+        if (type(getattr(eb, "_sampler", None)) is RandomSampler and transform is not None
+                and not len(transform) and getattr(eb.storage, "_rng", None) is None):
             return eb.storage[torch.randint(len(eb), (self.batch_size,))]
         return eb.sample(self.batch_size)
 
