@@ -16,7 +16,6 @@ from typing import Mapping, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase, unravel_key
-from torchrl.data.replay_buffers.samplers import RandomSampler
 
 from airl_torchrl.agents import save_policy, set_fused
 from airl_torchrl.artifacts import demos_path
@@ -168,9 +167,12 @@ class DiscriminatorUpdate:
 
     def __init__(self, loss, optimizer, expert_buffer, policy_buffer, batch_size: int,
                  policy_window: int | None = None, max_updates: int | None = None,
-                 compile: bool = False, backward: str = "autograd"):
+                 compile: bool = False, backward: str = "autograd",
+                 expert_from_storage: bool = False):
         self.loss, self.optimizer = loss, optimizer
         self.expert_buffer, self.policy_buffer = expert_buffer, policy_buffer
+        # the expert buffer is a plain uniform one (build_imitation_run's): read its storage
+        self.expert_from_storage = expert_from_storage
         self.batch_size, self.policy_window = batch_size, policy_window
         self.max_updates = max_updates
         self.updates = 0
@@ -224,25 +226,28 @@ class DiscriminatorUpdate:
         return (self.policy_buffer._writer._cursor - 1 - age) % n
 
     def expert_batch(self) -> TensorDictBase:
-        """A uniform expert batch. A buffer with TorchRL's ``RandomSampler`` and no transform
-        (what :func:`build_imitation_run` makes) is read from its storage directly, with the
-        sampler's own draw (``torch.randint`` over the storage): the same batch as ``sample``,
-        ~0.1 ms sooner (docs/performance.md, sixteenth session). Any other buffer: ``sample``."""
+        """An expert batch: ``sample``, or with ``expert_from_storage`` (a one-dimensional
+        tensor storage, TorchRL's ``RandomSampler``, no prefetch: the buffer
+        :func:`build_imitation_run` makes) the storage read at the sampler's own draw
+        (``torch.randint`` over the storage, on its device): the same batch as ``sample``,
+        ~0.1 ms sooner (docs/performance.md, sixteenth session). A transform appended later
+        is honoured: the buffer is then sampled."""
         eb = self.expert_buffer
-        transform = getattr(eb, "_transform", None)
-        if (type(getattr(eb, "_sampler", None)) is RandomSampler and transform is not None
-                and not len(transform) and getattr(eb.storage, "_rng", None) is None):
-            return eb.storage[torch.randint(len(eb), (self.batch_size,))]
+        if self.expert_from_storage and not len(eb._transform):
+            return eb.storage[torch.randint(len(eb), (self.batch_size,), device=eb.storage.device)]
         return eb.sample(self.batch_size)
+
+    def batch(self) -> TensorDict:
+        """D's batch: ``{"expert": ..., "policy": ...}``. The policy half is read from the
+        storage directly: the generator's buffer would relabel it with LearnedReward, which D
+        does not use."""
+        idx = self.policy_indices()  # drawn first, then the expert's (the runs' RNG order)
+        return TensorDict({"expert": self.expert_batch(), "policy": self.policy_buffer.storage[idx]}, [])
 
     def __call__(self):
         if self.max_updates is not None and self.steps_taken >= self.max_updates:
             return None  # D is frozen: nothing to train or log
-        # the policy batch is read from the storage directly: the generator's buffer would
-        # relabel it with LearnedReward, which D does not use
-        idx = self.policy_indices()
-        batch = TensorDict({"expert": self.expert_batch(),
-                            "policy": self.policy_buffer.storage[idx]}, [])
+        batch = self.batch()
         name, step = type(self.loss).__name__, self.updates
         self.optimizer.zero_grad(set_to_none=True)
         params = optimizer_params(self.optimizer)
@@ -259,6 +264,12 @@ class DiscriminatorUpdate:
                          state_is_good=False)
         self.updates += 1
         return out
+
+
+def half_keys(loss, half) -> list:
+    """The keys a discriminator loss reads of one half (``"expert"`` or ``"policy"``) of its
+    batch, without the half's prefix."""
+    return [k[1:] for k in map(unravel_key, loss.in_keys) if k[0] == unravel_key(half)]
 
 
 def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer:
@@ -308,13 +319,13 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     # the relabeling runs on every sampled batch, of one size: compiled with D, one graph
     reward_fn = torch.compile(loss.reward, dynamic=False) if dcfg.compile else loss.reward
     replay_buffer.append_transform(LearnedReward(reward_fn))
-    # only what D reads of the expert's transitions (and DAC's weights): a narrower gather
-    expert_keys = [k[1:] for k in map(unravel_key, loss.in_keys) if k[0] == "expert"]
-    expert_buffer = expert.replay_buffer(dcfg.batch_size, device=device,
-                                         keys=[*expert_keys, loss.tensor_keys.weight])
+    # only what D reads of the expert's transitions (and the absorbing states' weights)
+    expert_buffer = expert.replay_buffer(
+        dcfg.batch_size, device=device,
+        keys=[*half_keys(loss, loss.tensor_keys.expert), loss.tensor_keys.weight])
     disc_update = DiscriminatorUpdate(loss, disc_opt, expert_buffer, replay_buffer, dcfg.batch_size,
                                       dcfg.policy_window, dcfg.max_updates, dcfg.compile,
-                                      dcfg.backward)
+                                      dcfg.backward, expert_from_storage=True)
     phases = [("discriminator", disc_update),
               ("agent", lambda: agent.update(replay_buffer.sample()))]
     reward_meta = {"env_id": p.env_id, "method": dcfg.method, "absorbing": absorbing,
@@ -326,7 +337,7 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
                       extra_state={"discriminator": disc, "discriminator_optimizer": disc_opt},
                       checkpoint_meta={**p.checkpoint_meta(seed), "reward": reward_meta},
                       # D's policy batch is read from the storage (DiscriminatorUpdate)
-                      update_keys=[k[1:] for k in map(unravel_key, loss.in_keys) if k[0] == "policy"])
+                      update_keys=half_keys(loss, loss.tensor_keys.policy))
     trainer.reward_loss, trainer.reward_meta = loss, reward_meta
     return trainer
 

@@ -31,16 +31,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_loops import LEVERS, LOOPS, build_trainer, per_call_ms  # noqa: E402
-
-
-def d_batch(update) -> TensorDict:
-    """A batch as DiscriminatorUpdate samples it."""
-    return TensorDict({"expert": update.expert_batch(),
-                       "policy": update.policy_buffer.storage[update.policy_indices()]}, [])
 
 
 def time_loop(trainer, repeats: int = 3, steps: int = 500) -> None:
@@ -102,7 +95,7 @@ def time_parts(trainer) -> None:
     rows["buffer add (one transition)"] = lambda: rb.add(one)
     if len(trainer.phases) > 1:
         update = trainer.phases[0][1]
-        rows["D sample"] = lambda: d_batch(update)
+        rows["D sample"] = lambda: update.batch()
         rows["D phase"] = update
     for name, f in rows.items():
         print(f"{name:34s} {per_call_ms(f):.3f} ms", flush=True)
@@ -117,7 +110,7 @@ def profile(trainer, calls: int = 100) -> None:
     if len(trainer.phases) > 1:
         update = trainer.phases[0][1]
         runs["D forward + backward"] = (update._forward_backward,
-                                        [d_batch(update) for _ in range(calls + 20)])
+                                        [update.batch() for _ in range(calls + 20)])
     for name, (f, batches) in runs.items():
         for b in batches[:20]:
             f(b)
@@ -135,7 +128,7 @@ def pair(trainer, threads: int, calls: int = 200) -> None:
     agent, update = trainer.agent, trainer.phases[0][1]
     keys = tuple(k for g in agent.groups for k in g.loss_keys)
     sac_batches = [trainer.replay_buffer.sample() for _ in range(calls)]
-    d_batches = [d_batch(update) for _ in range(calls)]
+    d_batches = [update.batch() for _ in range(calls)]
 
     def d_grads(i):
         update.optimizer.zero_grad(set_to_none=True)
@@ -211,7 +204,7 @@ def flops(trainer, threads: int) -> None:
     count("agent update", lambda: agent._forward_backward_eager(batch, keys))
     if len(trainer.phases) > 1:
         update = trainer.phases[0][1]
-        d_in = d_batch(update)
+        d_in = update.batch()
         count("D update", lambda: update.forward_backward_uncompiled(d_in))
     for g in agent.groups:
         g.optimizer.zero_grad(set_to_none=True)

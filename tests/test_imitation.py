@@ -173,48 +173,79 @@ def test_policy_window_draws_only_the_newest_transitions_of_the_ring_buffer():
     assert len(set(rb.storage[big.policy_indices()]["x"].flatten().tolist())) == 10  # window > buffer
 
 
-def test_expert_batch_is_the_buffers_own_draw_read_from_the_storage(tmp_path):
-    """DiscriminatorUpdate reads the expert batch from the storage with RandomSampler's draw:
-    the batch ``sample`` gives for the same seed; a buffer with a transform is sampled."""
+def test_expert_batch_is_the_buffers_own_draw_read_from_the_storage(tmp_path, monkeypatch):
+    """build_imitation_run's DiscriminatorUpdate reads the expert batch from the storage with
+    RandomSampler's draw: the batch ``sample`` gives for the same seed; a transform appended
+    later, or an update not told the buffer is plain, samples it."""
     from torchrl.envs import Transform
+
+    from airl_torchrl.imitation import DiscriminatorUpdate
 
     trainer = build_imitation_run(tiny_cfg(tmp_path), 0, tmp_path)
     du = trainer.phases[0][1]
     eb = du.expert_buffer
-    # the buffer keeps what D reads (and DAC's weights), not the demonstrations' other entries
-    assert set(eb.storage._storage.keys(True, True)) - {"index"} == {  # TorchRL's own index
-        "observation", "action", ("next", "observation"), ("next", "terminated"), "weight"}
-    torch.manual_seed(3)
-    direct = du.expert_batch()
+    # the buffer keeps what D reads (and the absorbing states' weights), and TorchRL's index
+    assert set(eb.storage._storage.keys(True, True)) == {
+        "observation", "action", ("next", "observation"), ("next", "terminated"), "weight", "index"}
     torch.manual_seed(3)
     sampled = eb.sample(du.batch_size)
-    assert direct.batch_size == (64,)
-    assert set(direct.keys(True, True)) == set(sampled.keys(True, True))
-    for key in direct.exclude("index").keys(True, True):  # (TorchRL's index: stored / drawn)
+    sample = eb.sample
+    with monkeypatch.context() as m:
+        m.setattr(eb, "sample", lambda *a, **k: pytest.fail("the storage was not read"))
+        torch.manual_seed(3)
+        direct = du.expert_batch()
+    assert direct.batch_size == (64,) and set(direct.keys(True, True)) == set(sampled.keys(True, True))
+    for key in direct.keys(True, True):  # the index too: the stored one is the drawn one
         assert torch.equal(direct[key], sampled[key]), key
 
     class Doubled(Transform):
         def forward(self, td):
             return td.set("observation", td["observation"] * 2)
 
+    plain = DiscriminatorUpdate(du.loss, None, eb, du.policy_buffer, 64)  # not told: sampled
+    calls = []
+    monkeypatch.setattr(eb, "sample", lambda n: calls.append(n) or sample(n))
+    plain.expert_batch()
+    assert calls == [64]
     eb.append_transform(Doubled())
     torch.manual_seed(3)
     through = du.expert_batch()
+    assert calls == [64, 64]
     assert torch.equal(through["observation"], direct["observation"] * 2)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
+def test_expert_batch_on_a_gpu_is_the_samplers_draw():
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from airl_torchrl.imitation import DiscriminatorUpdate
+
+    eb = TensorDictReplayBuffer(storage=LazyTensorStorage(100, device="cuda"), batch_size=8)
+    eb.extend(TensorDict({"x": torch.arange(100.0)}, [100]))
+    du = DiscriminatorUpdate(None, None, eb, None, 8, expert_from_storage=True)
+    torch.manual_seed(0)
+    direct = du.expert_batch()
+    torch.manual_seed(0)
+    assert torch.equal(direct["x"], eb.sample(8)["x"])
 
 
 def test_compiled_discriminator_relabels_the_generators_batches_as_the_eager_reward(tmp_path):
     """discriminator.compile compiles the buffer's relabeling too: the sampled batch's reward
-    is r_psi of its states, as the eager reward computes it."""
+    is r_psi of its states, as the eager reward computes it, and one graph serves every batch
+    and every D update."""
+    from torch._dynamo import config as dynamo_config
+
     trainer = build_imitation_run(tiny_cfg(tmp_path, discriminator__compile=True), 0, tmp_path)
-    rb, loss = trainer.replay_buffer, trainer.reward_loss
-    assert rb._transform[0].reward_fn._torchdynamo_orig_callable.__name__ == "reward"  # compiled
+    rb, loss, du = trainer.replay_buffer, trainer.reward_loss, trainer.phases[0][1]
+    assert rb._transform[0].reward_fn is not loss.reward  # compiled
     env = trainer.env
     rb.extend(torch.stack([env.rand_step(env.reset()) for _ in range(80)]).select(*trainer.store_keys))
-    for _ in range(2):  # the second call runs the cached graph
+    batch = rb.sample()  # compiles
+    torch.testing.assert_close(batch["next", "reward"], loss.reward(batch), rtol=1e-5, atol=1e-6)
+    with dynamo_config.patch(error_on_recompile=True):
+        du()  # D changes: the graph reads its new weights
         batch = rb.sample()
-        torch.testing.assert_close(batch["next", "reward"], loss.reward(batch), rtol=1e-5, atol=1e-6)
-    assert not torch.equal(batch["next", "reward"], rb.storage[torch.arange(64)]["next", "reward"])
+    torch.testing.assert_close(batch["next", "reward"], loss.reward(batch), rtol=1e-5, atol=1e-6)
 
 
 def test_airl_run_with_a_policy_window_trains_on_the_newest_transitions(tmp_path):

@@ -51,7 +51,7 @@ discriminator:
   policy_window: null     # D's policy samples from the last N transitions (null: all, the thesis); docs/results_ch3.md
   normalize_obs: false    # AIRL: g, h and the gradient penalty on expert-normalised states; docs/results_ch3.md
   max_updates: null       # freeze D after this many updates (null: train it throughout)
-  compile: false          # torch.compile D's forward + backward (docs/performance.md)
+  compile: false          # torch.compile D's forward + backward, and the generator's relabeling (docs/performance.md)
   backward: manual        # manual (D's gradients written out, autograd's to float rounding; docs/performance.md) | autograd
 demos:
   path: null              # default: the shipped demonstrations of env.id

@@ -63,15 +63,14 @@ class Demonstrations:
                       device: str | torch.device = "cpu",
                       keys: Sequence | None = None) -> TensorDictReplayBuffer:
         """The demonstrations as a TorchRL replay buffer (loaded into memory); ``keys``: only
-        these entries (those present), e.g. what a discriminator reads: a sampled batch then
-        gathers 5 leaves instead of 11."""
+        these entries (those present; ValueError if none is), e.g. what a discriminator reads,
+        so that a sampled batch gathers fewer leaves."""
         if batch_size <= 0:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
-        data = self.data.to_tensordict()  # an in-memory copy
-        if keys is not None:
-            data = data.select(*keys, strict=False)
-            if data.is_empty():
-                raise ValueError(f"none of the keys {list(keys)} is in the demonstrations")
+        data = self.data if keys is None else self.data.select(*keys, strict=False)
+        if data.is_empty():
+            raise ValueError(f"none of the keys {list(keys)} is in the demonstrations")
+        data = data.to_tensordict()  # an in-memory copy
         rb = TensorDictReplayBuffer(storage=LazyTensorStorage(self.num_transitions, device=device),
                                     batch_size=batch_size, transform=transform)
         rb.extend(data)
