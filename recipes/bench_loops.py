@@ -23,7 +23,7 @@ warmed up (random steps, then updates that compile), then timed ``--repeats`` ti
 median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
 ``--interleave`` builds every loop first and then times them in rounds, one run of each per
 round, adding each round's ratio to SB3 (a shared machine's slow spells hit both sides of it).
-``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
+``--device cuda`` runs our loops and SB3 on a GPU (``env.device``). ``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
 ``--phases`` times each update phase (AIRL: discriminator, then SAC) in ms per call.
 """
 from __future__ import annotations
@@ -75,8 +75,9 @@ LEVERS.update({name.replace("_store", "_store_lean"): {**LEVERS[name], **LEVERS[
 LOOPS = ("sac", "airl", "dac_td3", "sb3_sac")
 
 
-def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int) -> tuple[str, list[str]]:
-    common = [f"env.id={env_id}", "agent.hidden=[256,256]", "trainer.batch_size=256",
+def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int,
+                device: str = "cpu") -> tuple[str, list[str]]:
+    common = [f"env.id={env_id}", f"env.device={device}", "agent.hidden=[256,256]", "trainer.batch_size=256",
               f"trainer.warmup_steps={warmup}", "trainer.eval_every=1000000000",
               "trainer.eval_episodes=1", "trainer.log_every=1000000000", "trainer.progress=false",
               "trainer.save_buffer=false", "logger.wandb=false", f"threads={threads}",
@@ -97,12 +98,13 @@ def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int)
     return name, common + extra + lever
 
 
-def build_trainer(loop: str, env_id: str, setting: str, warmup: int, threads: int, run_dir: str):
+def build_trainer(loop: str, env_id: str, setting: str, warmup: int, threads: int, run_dir: str,
+                  device: str = "cpu"):
     from airl_torchrl.cli import compose
     from airl_torchrl.experiment import build_rl_run
     from airl_torchrl.imitation import build_imitation_run
 
-    name, overrides = loop_config(loop, env_id, setting, warmup, threads)
+    name, overrides = loop_config(loop, env_id, setting, warmup, threads, device)
     cfg = compose(name, overrides)
     build = build_rl_run if loop == "sac" else build_imitation_run
     return build(cfg, 0, run_dir)
@@ -112,9 +114,9 @@ class OursRunner:
     """One of our loops, built and warmed up (random steps, then updates that compile);
     :meth:`run` times ``steps`` more env steps."""
 
-    def __init__(self, loop, env_id, setting, warmup, threads, compile_updates=100):
+    def __init__(self, loop, env_id, setting, warmup, threads, compile_updates=100, device="cpu"):
         self._tmp = tempfile.TemporaryDirectory()
-        self.trainer = build_trainer(loop, env_id, setting, warmup, threads, self._tmp.name)
+        self.trainer = build_trainer(loop, env_id, setting, warmup, threads, self._tmp.name, device)
         self.trainer.cfg.total_steps = warmup + compile_updates
         self.trainer.train()
 
@@ -131,12 +133,13 @@ class OursRunner:
 class SB3Runner:
     """Stable-Baselines3's SAC with its defaults, past ``warmup`` random steps and 100 updates."""
 
-    def __init__(self, env_id, warmup, threads):
+    def __init__(self, env_id, warmup, threads, device="cpu"):
         import gymnasium as gym
         from stable_baselines3 import SAC
 
         torch.set_num_threads(threads)
-        self.model = SAC("MlpPolicy", gym.make(env_id), learning_starts=warmup, seed=0, verbose=0)
+        self.model = SAC("MlpPolicy", gym.make(env_id), learning_starts=warmup, seed=0, verbose=0,
+                         device=device)
         self.model.learn(total_timesteps=warmup + 100)
 
     def run(self, steps: int) -> float:
@@ -150,8 +153,8 @@ class SB3Runner:
 
 def make_runner(loop, setting, args):
     if loop == "sb3_sac":
-        return SB3Runner(args.env, args.warmup, args.threads)
-    return OursRunner(loop, args.env, setting, args.warmup, args.threads)
+        return SB3Runner(args.env, args.warmup, args.threads, args.device)
+    return OursRunner(loop, args.env, setting, args.warmup, args.threads, device=args.device)
 
 
 def paired_ratio(rates: list[float], base: list[float]) -> dict:
@@ -265,6 +268,10 @@ def main() -> None:
     p.add_argument("--interleave", action="store_true",
                    help="build every loop first, then time them round after round (one run of "
                         "each per round) and report each round's ratio to SB3 as well")
+    p.add_argument("--device", default="cpu",
+                   help="where our loops run (env.device: networks, buffers, the TorchRL env's "
+                        "tensors) and SB3's SAC: e.g. cuda, for GPU figures. MuJoCo itself steps "
+                        "on the CPU, and the lean stepper falls back to direct stepping there")
     p.add_argument("--out", default=None, help="also write the results as JSON here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -280,7 +287,8 @@ def main() -> None:
                       flush=True)
     else:
         result = {"env": args.env, "threads": args.threads, "steps": args.steps,
-                  "torch": torch.__version__, "interleave": args.interleave, "loops": {}}
+                  "device": args.device, "torch": torch.__version__,
+                  "interleave": args.interleave, "loops": {}}
         names = [(loop, setting) for loop in args.loops
                  for setting in (["sb3"] if loop == "sb3_sac" else args.settings)]
         rates = time_loops(names, args)

@@ -30,6 +30,16 @@ def test_every_loop_and_setting_composes(loop, setting):
     assert cfg["agent"]["hidden"] == [256, 256] and cfg["trainer"]["batch_size"] == 256
 
 
+@pytest.mark.parametrize("loop", ["sac", "airl", "dac_td3"])
+def test_device_option_puts_the_loop_on_that_device(loop):
+    """--device cuda composes env.device=cuda, where the recipes put networks and buffers."""
+    name, overrides = bench_loops.loop_config(loop, "Hopper-v5", "fast_all_manual_store_lean",
+                                              1000, 2, device="cuda")
+    assert compose(name, overrides)["env"]["device"] == "cuda"
+    name, overrides = bench_loops.loop_config(loop, "Hopper-v5", "plain", 1000, 2)
+    assert compose(name, overrides)["env"]["device"] == "cpu"
+
+
 def test_paired_ratios_divide_round_by_round():
     # the baseline slows 2x in round 2, and so does the loop: a paired ratio sees no change
     rates = {"sb3_sac/sb3": [100.0, 50.0, 100.0], "sac/x": [150.0, 75.0, 140.0]}
