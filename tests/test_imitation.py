@@ -240,10 +240,11 @@ def test_compiled_discriminator_relabels_the_generators_batches_as_the_eager_rew
     assert rb._transform[0].reward_fn is not loss.reward  # compiled
     env = trainer.env
     rb.extend(torch.stack([env.rand_step(env.reset()) for _ in range(80)]).select(*trainer.store_keys))
-    batch = rb.sample()  # compiles
+    batch = rb.sample()  # compiles (the code object's cache is shared with other tests' runs)
     torch.testing.assert_close(batch["next", "reward"], loss.reward(batch), rtol=1e-5, atol=1e-6)
+    du()  # compiles D's update for this run
     with dynamo_config.patch(error_on_recompile=True):
-        du()  # D changes: the graph reads its new weights
+        du()  # D changes again: the relabeling graph reads its new weights
         batch = rb.sample()
     torch.testing.assert_close(batch["next", "reward"], loss.reward(batch), rtol=1e-5, atol=1e-6)
 
