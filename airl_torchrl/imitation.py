@@ -234,7 +234,10 @@ class DiscriminatorUpdate:
         is honoured: the buffer is then sampled."""
         eb = self.expert_buffer
         if self.expert_from_storage and not len(eb._transform):
-            return eb.storage[torch.randint(len(eb), (self.batch_size,), device=eb.storage.device)]
+            # the storage's own draw (its _rand_given_ndim): its generator, if set, on its device
+            idx = torch.randint(len(eb), (self.batch_size,), generator=getattr(eb.storage, "_rng", None),
+                                device=eb.storage.device)
+            return eb.storage[idx]
         return eb.sample(self.batch_size)
 
     def batch(self) -> TensorDict:
@@ -267,9 +270,12 @@ class DiscriminatorUpdate:
 
 
 def half_keys(loss, half) -> list:
-    """The keys a discriminator loss reads of one half (``"expert"`` or ``"policy"``) of its
-    batch, without the half's prefix."""
-    return [k[1:] for k in map(unravel_key, loss.in_keys) if k[0] == unravel_key(half)]
+    """The keys a discriminator loss reads of one half (``"expert"`` or ``"policy"``, or a nested
+    key) of its batch, without the half's prefix."""
+    prefix = unravel_key(half)
+    prefix = prefix if isinstance(prefix, tuple) else (prefix,)
+    return [k[len(prefix):] for k in map(unravel_key, loss.in_keys)
+            if isinstance(k, tuple) and k[:len(prefix)] == prefix]
 
 
 def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer:

@@ -18,12 +18,14 @@ discriminator's update compiled); ``fast_manual`` (+ FastSACLoss' hand-derived g
 ``fast_all_manual_compile`` / ``fast_all_manual_bf16_compile`` (the written-out updates compiled);
 ``fast_all_manual_store`` (+ a buffer of only the keys the updates read) and
 ``fast_all_manual_store_bf16_compile``; ``fast_all_manual_store_lean`` (+ the lean stepper,
-``lean``: the recipes' defaults) and its ``_compile`` / ``_bf16_compile``. Each (loop, setting) is built once,
-warmed up (random steps, then updates that compile), then timed ``--repeats`` times over ``--steps`` env steps; the
-median, min and max are printed, with the ratios to SB3. Run it on an otherwise idle machine.
+``lean``: the recipes' defaults) and its ``_compile`` / ``_bf16_compile``. Each (loop, setting)
+is built once, warmed up (random steps, then updates that compile), then timed ``--repeats``
+times over ``--steps`` env steps; the median, min and max are printed, with the ratios to SB3.
+Run it on an otherwise idle machine.
 ``--interleave`` builds every loop first and then times them in rounds, one run of each per
 round, adding each round's ratio to SB3 (a shared machine's slow spells hit both sides of it).
-``--device cuda`` runs our loops and SB3 on a GPU (``env.device``). ``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
+``--device cuda`` runs our loops and SB3 on a GPU (``env.device``; timing and ``--phases``).
+``--memory`` instead fills a 1M-transition buffer and reports the process' peak memory;
 ``--phases`` times each update phase (AIRL: discriminator, then SAC) in ms per call.
 """
 from __future__ import annotations
@@ -226,11 +228,12 @@ def peak_memory(env_id: str, buffer_transitions: int, threads: int) -> dict:
             "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 
 
-def time_phases(loop: str, env_id: str, setting: str, threads: int, calls: int = 200) -> dict:
+def time_phases(loop: str, env_id: str, setting: str, threads: int, calls: int = 200,
+                device: str = "cpu") -> dict:
     """Milliseconds per call of each update phase of a loop (AIRL: the discriminator update,
     then the SAC update on a relabeled batch), after 1,000 random steps and 100 updates."""
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = build_trainer(loop, env_id, setting, 1000, threads, tmp)
+        trainer = build_trainer(loop, env_id, setting, 1000, threads, tmp, device)
         trainer.cfg.total_steps = 1100
         trainer.train()
         out = {name: per_call_ms(phase, calls) for name, phase in trainer.phases}
@@ -276,12 +279,14 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     if args.memory:
+        if args.device != "cpu":
+            p.error("--memory measures the host's peak memory of a CPU run; leave --device out")
         result = peak_memory(args.env, args.memory, args.threads)
     elif args.phases:
         result = {"env": args.env, "threads": args.threads, "ms_per_call": {}}
         for loop in (lp for lp in args.loops if lp != "sb3_sac"):
             for setting in args.settings:
-                ms = time_phases(loop, args.env, setting, args.threads)
+                ms = time_phases(loop, args.env, setting, args.threads, device=args.device)
                 result["ms_per_call"][f"{loop}/{setting}"] = ms
                 print(f"{loop:8s} {setting:10s} " + "  ".join(f"{k} {v:.2f} ms" for k, v in ms.items()),
                       flush=True)

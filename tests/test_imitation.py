@@ -212,6 +212,11 @@ def test_expert_batch_is_the_buffers_own_draw_read_from_the_storage(tmp_path, mo
     through = du.expert_batch()
     assert calls == [64, 64]
     assert torch.equal(through["observation"], direct["observation"] * 2)
+    eb._transform.pop(0)
+    eb.set_rng(torch.Generator().manual_seed(5))  # the buffer's own generator: both use it
+    own = du.expert_batch()
+    eb.set_rng(torch.Generator().manual_seed(5))
+    assert calls == [64, 64] and torch.equal(own["index"], eb.sample(64)["index"])
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
@@ -237,7 +242,7 @@ def test_compiled_discriminator_relabels_the_generators_batches_as_the_eager_rew
 
     trainer = build_imitation_run(tiny_cfg(tmp_path, discriminator__compile=True), 0, tmp_path)
     rb, loss, du = trainer.replay_buffer, trainer.reward_loss, trainer.phases[0][1]
-    assert rb._transform[0].reward_fn is not loss.reward  # compiled
+    assert hasattr(rb._transform[0].reward_fn, "_torchdynamo_orig_callable")  # compiled
     env = trainer.env
     rb.extend(torch.stack([env.rand_step(env.reset()) for _ in range(80)]).select(*trainer.store_keys))
     batch = rb.sample()  # compiles (the code object's cache is shared with other tests' runs)

@@ -67,9 +67,11 @@ class Demonstrations:
         so that a sampled batch gathers fewer leaves."""
         if batch_size <= 0:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
-        data = self.data if keys is None else self.data.select(*keys, strict=False)
-        if data.is_empty():
-            raise ValueError(f"none of the keys {list(keys)} is in the demonstrations")
+        data = self.data
+        if keys is not None:
+            data = data.select(*keys, strict=False)
+            if data.is_empty():
+                raise ValueError(f"none of the keys {list(keys)} is in the demonstrations")
         data = data.to_tensordict()  # an in-memory copy
         rb = TensorDictReplayBuffer(storage=LazyTensorStorage(self.num_transitions, device=device),
                                     batch_size=batch_size, transform=transform)
