@@ -229,14 +229,14 @@ class DiscriminatorUpdate:
         """An expert batch: ``sample``, or with ``expert_from_storage`` (a one-dimensional
         tensor storage, TorchRL's ``RandomSampler``, no prefetch: the buffer
         :func:`build_imitation_run` makes) the storage read at the sampler's own draw
-        (``torch.randint`` over the storage, on its device): the same batch as ``sample``,
-        ~0.1 ms sooner (docs/performance.md, sixteenth session). A transform appended later
-        is honoured: the buffer is then sampled."""
+        (``torch.randint`` over the storage, with its generator, on its device): the same batch
+        as ``sample``, ~0.1 ms sooner (docs/performance.md, sixteenth session). A transform
+        appended later is honoured: the buffer is then sampled."""
         eb = self.expert_buffer
         if self.expert_from_storage and not len(eb._transform):
             # the storage's own draw (its _rand_given_ndim): its generator, if set, on its device
-            idx = torch.randint(len(eb), (self.batch_size,), generator=getattr(eb.storage, "_rng", None),
-                                device=eb.storage.device)
+            idx = torch.randint(len(eb), (self.batch_size,), device=eb.storage.device,
+                                generator=getattr(eb.storage, "_rng", None))
             return eb.storage[idx]
         return eb.sample(self.batch_size)
 
