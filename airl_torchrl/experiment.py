@@ -147,7 +147,7 @@ class RunParts:
 
     def replay_buffer(self):
         c = self.trainer_cfg
-        return make_replay_buffer(c.buffer_size, c.batch_size, self.env.device)
+        return make_replay_buffer(c.buffer_size, c.batch_size, self.env.device, c.buffer)
 
     def checkpoint_meta(self, seed: int) -> dict:
         return {"env_id": self.env_id, "seed": seed, "agent_config": asdict(self.agent_cfg)}

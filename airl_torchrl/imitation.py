@@ -27,6 +27,7 @@ from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss, FastSACLoss
 from airl_torchrl.optim import adam_inputs, check_guardable, guarded_adam_step
+from airl_torchrl.data.lean_buffer import LeanReplayBuffer
 from airl_torchrl.trainer import Trainer, make_replay_buffer
 from airl_torchrl.transforms import (AbsorbingState, DemoStartStates, LearnedReward,
                                      wrap_absorbing_demonstrations)
@@ -245,7 +246,9 @@ class DiscriminatorUpdate:
         storage directly: the generator's buffer would relabel it with LearnedReward, which D
         does not use."""
         idx = self.policy_indices()  # drawn first, then the expert's (the runs' RNG order)
-        return TensorDict({"expert": self.expert_batch(), "policy": self.policy_buffer.storage[idx]}, [])
+        pb = self.policy_buffer  # a LeanReplayBuffer reads the same rows by leaf
+        policy = pb.read(idx) if isinstance(pb, LeanReplayBuffer) else pb.storage[idx]
+        return TensorDict({"expert": self.expert_batch(), "policy": policy}, [])
 
     def __call__(self):
         if self.max_updates is not None and self.steps_taken >= self.max_updates:
@@ -321,7 +324,7 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     disc_opt.register_load_state_dict_post_hook(lambda opt: set_fused(opt, fused))  # on resume
     # the generator's buffer relabels every sampled batch with the current discriminator
     tcfg = p.trainer_cfg
-    replay_buffer = make_replay_buffer(tcfg.buffer_size, tcfg.batch_size, device)
+    replay_buffer = make_replay_buffer(tcfg.buffer_size, tcfg.batch_size, device, tcfg.buffer)
     # the relabeling runs on every sampled batch, of one size: compiled with D, one graph
     reward_fn = torch.compile(loss.reward, dynamic=False) if dcfg.compile else loss.reward
     replay_buffer.append_transform(LearnedReward(reward_fn))

@@ -35,6 +35,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from airl_torchrl.agents import OffPolicyAgent
+from airl_torchrl.data.lean_buffer import LeanReplayBuffer
 from airl_torchrl.envs.lean import LeanStepper, LeanUnsupported
 from airl_torchrl.evaluation import evaluate
 from airl_torchrl.guard import DivergenceError
@@ -47,6 +48,7 @@ ABSORBING_COUNT = AbsorbingState.COUNT_KEY
 SCHEDULES = ("step", "episode")
 COLLECTORS = ("torchrl", "direct", "lean")
 STORES = ("all", "update_keys")
+BUFFERS = ("torchrl", "lean")
 
 
 @dataclass
@@ -70,6 +72,10 @@ class TrainerConfig:
     # what the replay buffer keeps of each transition: "all" its keys, or "update_keys" only those
     # the update phases read (the losses' in_keys): fewer leaves to write and to sample
     store: str = "all"
+    # "torchrl": TorchRL's TensorDictReplayBuffer; "lean": its subclass LeanReplayBuffer, whose
+    # one-transition add and uniform sample skip TorchRL's per-call layers (the same storage,
+    # state and draws; airl_torchrl.data.lean_buffer)
+    buffer: str = "torchrl"
     progress: bool = True
     save_buffer: bool = True  # checkpoints carry the replay buffer, so a run can resume
     eval_critic: bool = False  # also log the critic's error against Monte-Carlo returns
@@ -91,6 +97,8 @@ class TrainerConfig:
                              "(frames_per_batch=1)")
         if self.store not in STORES:
             raise ValueError(f"store must be one of {STORES}, got {self.store!r}")
+        if self.buffer not in BUFFERS:
+            raise ValueError(f"buffer must be one of {BUFFERS}, got {self.buffer!r}")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.checkpoint_every is not None and self.checkpoint_every <= 0:
@@ -103,10 +111,14 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def make_replay_buffer(size: int, batch_size: int, device: str | torch.device = "cpu"
-                       ) -> TensorDictReplayBuffer:
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(size, device=device),
-                                  batch_size=batch_size)
+def make_replay_buffer(size: int, batch_size: int, device: str | torch.device = "cpu",
+                       kind: str = "torchrl") -> TensorDictReplayBuffer:
+    """A uniform buffer over a LazyTensorStorage: TorchRL's (``kind="torchrl"``) or its lean
+    subclass (``"lean"``: the same storage, state and draws, fewer per-call layers)."""
+    if kind not in BUFFERS:
+        raise ValueError(f"buffer must be one of {BUFFERS}, got {kind!r}")
+    cls = LeanReplayBuffer if kind == "lean" else TensorDictReplayBuffer
+    return cls(storage=LazyTensorStorage(size, device=device), batch_size=batch_size)
 
 
 Phase = Callable[[], "TensorDictBase | None"]  # None: the phase did nothing this call
@@ -164,7 +176,8 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.logger = logger
         self.replay_buffer = (replay_buffer if replay_buffer is not None  # an empty buffer is falsy
-                              else make_replay_buffer(cfg.buffer_size, cfg.batch_size))
+                              else make_replay_buffer(cfg.buffer_size, cfg.batch_size,
+                                                      kind=cfg.buffer))
         self.phases = list(phases) if phases is not None else [
             ("agent", lambda: agent.update(self.replay_buffer.sample()))]
         self.extra_eval_rewards = extra_eval_rewards

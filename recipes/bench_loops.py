@@ -18,7 +18,8 @@ discriminator's update compiled); ``fast_manual`` (+ FastSACLoss' hand-derived g
 ``fast_all_manual_compile`` / ``fast_all_manual_bf16_compile`` (the written-out updates compiled);
 ``fast_all_manual_store`` (+ a buffer of only the keys the updates read) and
 ``fast_all_manual_store_bf16_compile``; ``fast_all_manual_store_lean`` (+ the lean stepper,
-``lean``: the recipes' defaults) and its ``_compile`` / ``_bf16_compile``. Each (loop, setting)
+``lean``) and its ``_compile`` / ``_bf16_compile``; ``fast_all_manual_store_lean_buf`` (+ the lean
+buffer, ``buf``: the recipes' defaults) and its ``_compile`` / ``_bf16_compile``. Each (loop, setting)
 is built once, warmed up (random steps, then updates that compile), then timed ``--repeats``
 times over ``--steps`` env steps; the median, min and max are printed, with the ratios to SB3.
 Run it on an otherwise idle machine.
@@ -51,6 +52,7 @@ LEVERS = {
     "dmanual": {"discriminator.backward": "manual"},  # D's hand-derived gradients (AIRL / DAC)
     "store": {"trainer.store": "update_keys"},  # the buffer keeps only the keys the updates read
     "lean": {"trainer.collector": "lean"},  # the gymnasium env stepped beneath TorchRL's
+    "buf": {"trainer.buffer": "lean"},  # LeanReplayBuffer: TorchRL's add / sample by leaf
 }
 # the levers that keep the plain path's transitions and updates, then bf16 / compile on top
 LEVERS["fast"] = {**LEVERS["direct"], **LEVERS["fused"], **LEVERS["sac_loss"]}
@@ -74,6 +76,10 @@ LEVERS["fast_all_manual_store_bf16_compile"] = {**LEVERS["fast_all_manual_bf16_c
 LEVERS.update({name.replace("_store", "_store_lean"): {**LEVERS[name], **LEVERS["lean"]}
                for name in ("fast_all_manual_store", "fast_all_manual_store_compile",
                             "fast_all_manual_store_bf16_compile")})
+# + the lean buffer (the recipes' defaults since the seventeenth session), then compile, bf16
+LEVERS.update({name.replace("_lean", "_lean_buf"): {**LEVERS[name], **LEVERS["buf"]}
+               for name in ("fast_all_manual_store_lean", "fast_all_manual_store_lean_compile",
+                            "fast_all_manual_store_lean_bf16_compile")})
 LOOPS = ("sac", "airl", "dac_td3", "sb3_sac")
 
 
@@ -85,7 +91,8 @@ def loop_config(loop: str, env_id: str, setting: str, warmup: int, threads: int,
               "trainer.save_buffer=false", "logger.wandb=false", f"threads={threads}",
               # the plain baseline, whatever the configs' defaults; the levers override it
               "agent.fused_optimizer=false", "trainer.collector=torchrl",
-              "agent.sac_loss=torchrl", "agent.backward=autograd", "trainer.store=all"]
+              "agent.sac_loss=torchrl", "agent.backward=autograd", "trainer.store=all",
+              "trainer.buffer=torchrl"]
     if loop == "sac":
         name, extra = "experts", ["agent.lr=3e-4", "agent.actor_every=1", "agent.learn_alpha=true"]
     elif loop == "airl":

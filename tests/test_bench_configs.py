@@ -26,6 +26,7 @@ def test_every_loop_and_setting_composes(loop, setting):
     if setting == "plain":  # the baseline, whatever the configs' defaults
         assert cfg["trainer"]["collector"] == "torchrl" and cfg["agent"]["sac_loss"] == "torchrl"
         assert cfg["agent"]["fused_optimizer"] is False and cfg["agent"]["backward"] == "autograd"
+        assert cfg["trainer"]["store"] == "all" and cfg["trainer"]["buffer"] == "torchrl"
         assert loop == "sac" or cfg["discriminator"]["backward"] == "autograd"
     assert cfg["agent"]["hidden"] == [256, 256] and cfg["trainer"]["batch_size"] == 256
 
