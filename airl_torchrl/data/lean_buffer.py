@@ -48,10 +48,9 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
     """TensorDictReplayBuffer whose ``add`` (one transition) and ``sample`` take the lean path
     where this buffer's configuration allows it (module docstring); TorchRL's otherwise."""
 
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self._lean_key: tuple | None = None  # the configuration the lean plan was made for
-        self._lean_leaves: dict | None = None  # storage leaves (all but index), by key
+    # TensorDictReplayBuffer's constructor; the plan is made at the first call that can use it
+    _lean_key: tuple | None = None  # the configuration the lean plan was made for
+    _lean_leaves: dict | None = None  # the storage's leaves (all but index), by key
 
     # ---------------------------------------------------------------- plan
     def _config_key(self) -> tuple:
