@@ -20,6 +20,7 @@ from tensordict import TensorDict, TensorDictBase, unravel_key
 from airl_torchrl.agents import save_policy, set_fused
 from airl_torchrl.artifacts import demos_path
 from airl_torchrl.data import Demonstrations, load_demonstrations
+from airl_torchrl.data.lean_buffer import LeanReplayBuffer
 from airl_torchrl.envs import make_env
 from airl_torchrl.guard import check_finite, check_losses_and_grads, norm_of, optimizer_params
 from airl_torchrl.guard import raise_unapplied
@@ -27,7 +28,6 @@ from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss, FastSACLoss
 from airl_torchrl.optim import adam_inputs, check_guardable, guarded_adam_step
-from airl_torchrl.data.lean_buffer import LeanReplayBuffer
 from airl_torchrl.trainer import Trainer, make_replay_buffer
 from airl_torchrl.transforms import (AbsorbingState, DemoStartStates, LearnedReward,
                                      wrap_absorbing_demonstrations)

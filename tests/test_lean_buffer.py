@@ -65,11 +65,28 @@ def test_add_and_sample_leave_the_buffer_as_torchrls_do():
         sb = b.sample()
         rb_ = torch.rand(1)
         assert set(sa.keys(True, True)) == set(sb.keys(True, True))
-        assert (sa == sb).all() and torch.equal(ra, rb_)
+        assert (sa == sb).all() and torch.equal(ra, rb_) and sa.device == sb.device
         assert sb["index"].dtype == torch.int64 and sb.batch_size == torch.Size([5])
     _assert_same(a, b)  # the sample counters too
     assert torch.equal(b.read(torch.tensor([4, 0, 4])).get("index"), torch.tensor([4, 0, 4]))
-    assert (b.read(torch.tensor([4, 0, 6])) == a.storage[torch.tensor([4, 0, 6])]).all()
+    idx = torch.tensor([4, 0, 6, -1])
+    assert (b.read(idx) == a.storage[idx]).all() and b.read(idx).device == a.storage[idx].device
+    # a stored row added again: TorchRL overwrites its index
+    again = a.storage[torch.tensor([2])][0].clone()  # with its index entry
+    assert a.add(again.clone()) == b.add(again.clone())
+    _assert_same(a, b)
+
+
+def test_read_indexes_the_rows_written_so_far():
+    a, b = _pair(size=7)
+    _fill(a, b, n=3)
+    idx = torch.tensor([-1, 0])  # the last written row, as TorchRL's storage[idx]
+    assert (b.read(idx) == a.storage[idx]).all()
+    assert b.read(idx).get("index").tolist() == [2, 0]
+    with pytest.raises(IndexError):
+        a.storage[torch.tensor([4])]  # beyond the rows written
+    with pytest.raises(IndexError):
+        b.read(torch.tensor([4]))
 
 
 def test_the_lean_path_is_taken(monkeypatch):
@@ -82,9 +99,11 @@ def test_the_lean_path_is_taken(monkeypatch):
 
     monkeypatch.setattr(TensorDictReplayBuffer, "add", fail)
     monkeypatch.setattr(TensorDictReplayBuffer, "_sample", fail)
+    monkeypatch.setattr(LazyTensorStorage, "get", fail)
     for i in range(1, 9):
         b.add(_transition(i))
     b.sample()
+    b.read(torch.tensor([0, 3]))
     with pytest.raises(AssertionError, match="TorchRL's path"):
         a.add(_transition(1))
 
@@ -165,7 +184,7 @@ def test_a_loaded_buffer_keeps_writing_into_its_storage(tmp_path, how):
         b2.loads(tmp_path / "b")
     else:
         a2.add(_transition(99))
-        b2.add(_transition(99))  # planned on the old storage: loading must plan again
+        b2.add(_transition(99))  # a plan made before loading
         a2.load_state_dict(a.state_dict())
         b2.load_state_dict(b.state_dict())
     _assert_same(a2, b2)
@@ -235,3 +254,59 @@ def test_a_run_with_the_lean_buffer_is_the_torchrl_buffers_run(tmp_path, recipe)
     for m_lean, m_plain in zip(modules[::2], modules[1::2]):
         for x, y in zip(m_lean.parameters(), m_plain.parameters()):
             assert torch.equal(x, y)
+
+
+def test_a_transform_swapped_in_place_is_seen():
+    a, b = _pair()
+    _fill(a, b, n=2)
+    for rb in (a, b):
+        rb.append_transform(LearnedReward(lambda td: td["observation"][..., :1]))
+    _fill(a, b, n=2, start=2)  # planned with the relabeling
+    for rb in (a, b):
+        rb._transform.transforms[0] = AddOneToAction()
+    assert "inverse" in b.lean_reason()
+    _fill(a, b, n=3, start=4)
+    _assert_same(a, b)
+    assert torch.equal(b.storage._storage["action"][5], _transition(5)["action"] + 1)
+
+
+def test_a_key_added_through_torchrl_is_sampled():
+    a, b = _pair()
+    _fill(a, b, n=3)
+    batch = torch.stack([_transition(i) for i in range(10, 12)])
+    batch["other"] = torch.ones(2, 1)
+    for rb in (a, b):
+        rb.extend(batch.clone())  # the storage gains "other"
+    torch.manual_seed(0)
+    sa = a.sample()
+    torch.manual_seed(0)
+    sb = b.sample()
+    assert "other" in sb.keys() and (sa == sb).all()
+    t = _transition(20)
+    t["other"] = torch.zeros(1)
+    assert a.add(t.clone()) == b.add(t.clone())
+    _assert_same(a, b)
+
+
+def test_entries_that_are_not_tensors_go_through_torchrl():
+    from tensordict import NonTensorData
+
+    a, b = _pair()
+    for i in range(3):
+        t = _transition(i)
+        t["name"] = NonTensorData(f"s{i}")
+        a.add(t.clone())
+        b.add(t.clone())
+    assert "not tensors" in b.lean_reason()
+    torch.manual_seed(0)
+    names_a = a.sample()["name"]
+    torch.manual_seed(0)
+    assert b.sample()["name"] == names_a
+
+
+def test_delayed_init_goes_through_torchrl_first():
+    a = TensorDictReplayBuffer(storage=LazyTensorStorage(7), batch_size=5, delayed_init=True)
+    b = LeanReplayBuffer(storage=LazyTensorStorage(7), batch_size=5, delayed_init=True)
+    _fill(a, b, n=9)
+    assert b.lean_reason() is None
+    _assert_same(a, b)

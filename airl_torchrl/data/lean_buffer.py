@@ -11,18 +11,20 @@ Both leave the buffer as TorchRL's own ``add`` and ``sample`` do:
 - ``sample``: the same draw (``torch.randint`` over the storage, with its generator, on its
   device), the buffer's transforms applied, ``index`` set, the sample counters counted.
 
-Why: right after a gradient update, with the caches cold, TorchRL's ``add`` took ~0.5 ms and its
-``sample`` ~0.7 ms on a 2-core CPU; the leaves alone take ~0.1 ms and ~0.4 ms.
+Why: right after a gradient update, with the caches cold, TorchRL's ``add`` and ``sample`` each
+cost ~0.25 ms more than these on a 2-core CPU (docs/performance.md, seventeenth session).
 
 Only the configuration whose behaviour this module writes out takes the lean path: exactly a
-``TensorDictReplayBuffer`` with an initialized one-dimensional ``LazyTensorStorage`` (not
-shared, not locked), ``TensorDictRoundRobinWriter`` without generations, ``RandomSampler``,
-TorchRL's identity collate, no prefetch, no pinned memory, no sample unit, no consuming, and
-transforms whose inverse is the identity. Anything else (and the first ``add``, which initializes
-the storage) goes through TorchRL. The check is cheap and runs on every call, so a transform
-appended later, or a swapped sampler, is honoured. ``extend``, checkpoints (``dumps``/``loads``,
-``state_dict``) and every other method are TorchRL's. Single-threaded use only: TorchRL's
-replay and write locks are not taken.
+``LeanReplayBuffer`` with a batch size, an initialized one-dimensional ``LazyTensorStorage`` of
+tensors (not shared, not locked, no slot generations), ``TensorDictRoundRobinWriter`` without
+generations, ``RandomSampler``, TorchRL's identity collate, no prefetch, no pinned memory, no
+sample unit, no consuming, and transforms whose inverse is the identity. Anything else (and the
+first ``add``, which initializes the storage) goes through TorchRL. The plan is checked again
+whenever the storage, its tensors' container, the writer, the sampler or any transform is another
+object than when it was made, and after every write through TorchRL (which may add keys); a
+transform appended later is honoured. ``extend``, checkpoints (``dumps``/``loads``,
+``state_dict``) and every other method are TorchRL's. Single-threaded use only: TorchRL's replay
+and write locks are not taken.
 """
 from __future__ import annotations
 
@@ -49,20 +51,26 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
     where this buffer's configuration allows it (module docstring); TorchRL's otherwise."""
 
     # TensorDictReplayBuffer's constructor; the plan is made at the first call that can use it
-    _lean_key: tuple | None = None  # the configuration the lean plan was made for
-    _lean_leaves: dict | None = None  # the storage's leaves (all but index), by key
+    _lean_key: tuple = ()  # the objects the plan was made for (compared by identity)
+    _lean_leaves: dict | None = None  # the storage's tensors (all but index), by key
+    _lean_index: torch.Tensor | None = None  # the storage's index entry
+    _lean_keyset: frozenset = frozenset()  # the keys a transition must have (index aside)
 
     # ---------------------------------------------------------------- plan
     def _config_key(self) -> tuple:
         st = self._storage
-        return (st, getattr(st, "_storage", None), self._writer, self._sampler,
-                len(self._transform) if self._transform is not None else 0)
+        transforms = tuple(self._transform.transforms) if self._transform is not None else ()
+        return (st, getattr(st, "_storage", None), self._writer, self._sampler, *transforms)
 
     def lean_reason(self) -> str | None:
         """Why the lean path is not taken now, or None when it is."""
+        if getattr(self, "_delayed_init", False) and not self.initialized:
+            return "the buffer is not initialized yet (delayed_init)"
         st, w = self._storage, self._writer
         if type(self) is not LeanReplayBuffer:
             return f"a subclass ({type(self).__name__})"
+        if self._batch_size is None:
+            return "no batch size"
         if type(st) is not LazyTensorStorage:
             return f"storage {type(st).__name__}, not LazyTensorStorage"
         if not st.initialized:
@@ -71,6 +79,11 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
             return "not a one-dimensional TensorDict storage"
         if st._storage_keys is not None or st._storage.is_locked:
             return "a shared or locked storage"
+        if getattr(st, "_slot_generations", None) is not None:
+            return "the storage tracks slot generations"
+        if any(True for _ in st._storage.non_tensor_items(True)) or not all(
+                type(v) is torch.Tensor for v in st._storage.values(True, True)):
+            return "entries that are not tensors"
         if type(w) is not TensorDictRoundRobinWriter or w._track_generations:
             return f"writer {type(w).__name__} (generations tracked: {w._track_generations})"
         if type(self._sampler) is not RandomSampler:
@@ -86,21 +99,25 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         return None
 
     def _lean(self) -> bool:
+        if getattr(self, "_delayed_init", False) and not self.initialized:
+            return False  # TorchRL's methods initialize the buffer
         key = self._config_key()
-        if key != self._lean_key:
+        if len(key) != len(self._lean_key) or any(a is not b for a, b in zip(key, self._lean_key)):
+            self._forget_plan()
             self._lean_key = key
-            self._lean_leaves = None
             if self.lean_reason() is None:
                 td = self._storage._storage
                 self._lean_leaves = {k: td.get(k) for k in td.keys(True, True) if k != INDEX}
                 self._lean_index = td.get(INDEX)
-                self._lean_keys = sorted(map(str, self._lean_leaves))
+                self._lean_keyset = frozenset(self._lean_leaves)
         return self._lean_leaves is not None
 
     def _forget_plan(self) -> None:
-        # loading or emptying may replace the storage's tensors: plan again at the next call
-        self._lean_key = None
-        self._lean_leaves = None
+        # a write through TorchRL may add keys; loading or emptying may replace the storage's
+        # tensors (TorchRL's copy into them today): plan again at the next call
+        self._lean_key = ()
+        self._lean_leaves = self._lean_index = None
+        self._lean_keyset = frozenset()
 
     def loads(self, *args, **kwargs):
         self._forget_plan()
@@ -114,18 +131,23 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         self._forget_plan()
         return super().empty(*args, **kwargs)
 
+    def extend(self, *args, **kwargs):
+        out = super().extend(*args, **kwargs)
+        self._forget_plan()
+        return out
+
     # ---------------------------------------------------------------- add
     def add(self, data: TensorDictBase) -> int:
         if data.batch_dims or self._service_shutdown or not self._lean():
             out = super().add(data)
-            self._lean()  # the first add initializes the storage: plan now
+            self._forget_plan()  # the first add initializes the storage; any may add keys
             return out
-        leaves = self._lean_leaves
-        keys = sorted(map(str, data.keys(True, True)))
-        if keys != self._lean_keys:
+        keys = set(data.keys(True, True))
+        keys.discard(INDEX)  # TorchRL overwrites a transition's own index
+        if keys != self._lean_keyset:
             raise ValueError(f"LeanReplayBuffer.add: the transition's keys are not the storage's; "
-                             f"missing {sorted(set(self._lean_keys) - set(keys))}, extra "
-                             f"{sorted(set(keys) - set(self._lean_keys))}")
+                             f"missing {sorted(map(str, self._lean_keyset - keys))}, extra "
+                             f"{sorted(map(str, keys - self._lean_keyset))}")
         st, w = self._storage, self._writer
         # TensorDictRoundRobinWriter.add: the cursor first, then the write
         i = w._cursor
@@ -134,7 +156,7 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         # TensorStorage.set(i, data)
         st._set_last_cursor(i)
         st._len = min(st._len + 1, st.max_size)
-        for k, leaf in leaves.items():
+        for k, leaf in self._lean_leaves.items():
             leaf[i] = data.get(k)
         self._lean_index[i] = i
         st._bump_mutation_revision()
@@ -143,26 +165,37 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         self._notify_replay_state_change()
         return i
 
-    # ---------------------------------------------------------------- sample
+    # ---------------------------------------------------------------- read and sample
+    def _rows(self, index: torch.Tensor, length: int | None = None) -> TensorDict:
+        """The storage's tensors (all but index) at ``index``, of the first ``length`` rows."""
+        leaves = self._lean_leaves.items()
+        if length is not None:
+            leaves = [(k, leaf[:length]) for k, leaf in leaves]
+        return TensorDict({k: leaf[index] for k, leaf in leaves}, index.shape,
+                          device=self._storage._storage.device)
+
     def read(self, index: torch.Tensor) -> TensorDict:
         """The storage's rows at ``index``, every entry (``index`` included), no transform:
-        ``self.storage[index]``, by leaf where the lean path is taken."""
+        ``self.storage[index]`` (which indexes the rows written so far), by leaf where the lean
+        path is taken."""
         if not self._lean():
             return self._storage[index]
-        td = TensorDict({k: leaf[index] for k, leaf in self._lean_leaves.items()}, index.shape)
-        td.set(INDEX, self._lean_index[index])
+        n = len(self._storage)
+        td = self._rows(index, n)
+        td.set(INDEX, self._lean_index[:n][index])
         return td
 
-    def sample(self, batch_size: int | None = None, return_info: bool = False, **kwargs) -> Any:
-        if (kwargs or return_info or self._service_shutdown or not self._lean()
-                or self._sample_dependency is not None or len(self._storage) == 0):
-            return super().sample(batch_size, return_info=return_info, **kwargs)
-        batch_size = self._batch_size if batch_size is None else batch_size
-        if batch_size is None or batch_size != self._batch_size:
-            return super().sample(batch_size, **kwargs)  # TorchRL's errors and warnings
+    def sample(self, batch_size: int | None = None, return_info: bool = False, *args, **kwargs) -> Any:
+        if (args or kwargs or return_info or self._service_shutdown or not self._lean()
+                or self._sample_dependency is not None or len(self._storage) == 0
+                or batch_size not in (None, self._batch_size)):
+            return super().sample(batch_size, return_info, *args, **kwargs)  # and its errors
+        batch_size = self._batch_size
         st = self._storage
-        index = torch.randint(0, len(st), (batch_size,), generator=st._rng, device=st.device)
-        data = TensorDict({k: leaf[index] for k, leaf in self._lean_leaves.items()}, [batch_size])
+        # RandomSampler.sample: storage._rand_given_ndim
+        index = torch.randint(0, len(st), (batch_size,), generator=st._rng,
+                              device=getattr(st, "device", None))
+        data = self._rows(index)
         # the storage's index entry holds each row's position (the writer writes it): the draw
         data.set(INDEX, index)
         if self._transform is not None and len(self._transform):
