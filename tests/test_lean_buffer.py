@@ -89,6 +89,21 @@ def test_read_indexes_the_rows_written_so_far():
         b.read(torch.tensor([4]))
 
 
+def _torchrl_paths_fail_for(monkeypatch, rb):
+    """TorchRL's add, sample and storage read raise for ``rb`` from now on: what still works
+    on it is the lean path."""
+    for cls, name in ((TensorDictReplayBuffer, "add"), (TensorDictReplayBuffer, "_sample"),
+                      (LazyTensorStorage, "get")):
+        original = getattr(cls, name)
+
+        def guarded(self, *args, _original=original, **kwargs):
+            if self is rb or self is rb.storage:
+                raise AssertionError("TorchRL's path")
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(cls, name, guarded)
+
+
 def test_the_lean_path_is_taken(monkeypatch):
     """With TorchRL's add and sample made to fail after the first add, the lean ones still run."""
     a, b = _pair()
@@ -108,7 +123,7 @@ def test_the_lean_path_is_taken(monkeypatch):
         a.add(_transition(1))
 
 
-def test_the_storages_generator_and_the_relabeling_transform():
+def test_the_storages_generator_and_the_relabeling_transform(monkeypatch):
     """The storage's own generator draws the batch; an appended transform without an inverse
     (the AIRL buffer's LearnedReward) relabels it, as TorchRL's sample does."""
     a, b = _pair(seed=3)
@@ -118,6 +133,7 @@ def test_the_storages_generator_and_the_relabeling_transform():
     for rb in (a, b):
         rb.append_transform(LearnedReward(reward))
     assert b.lean_reason() is None
+    _torchrl_paths_fail_for(monkeypatch, b)
     torch.manual_seed(0)  # the global stream must not matter: the storage's generator draws
     sa = a.sample()
     torch.manual_seed(1)
@@ -160,16 +176,23 @@ def test_refusals_name_the_reason():
     assert "LazyMemmapStorage" in memmap.lean_reason()
 
 
-def test_a_transition_with_other_keys_raises():
-    b = LeanReplayBuffer(storage=LazyTensorStorage(5), batch_size=2)
-    b.add(_transition(0))
-    with pytest.raises(ValueError, match=r"not the storage's; missing \['action'\], extra \[\]"):
-        b.add(_transition(1).exclude("action"))
-    extra = _transition(1)
-    extra["other"] = torch.zeros(1)
-    with pytest.raises(ValueError, match=r"missing \[\], extra \['other'\]"):
-        b.add(extra)
-    assert len(b) == 1 and b._writer._cursor == 1
+def test_a_transition_with_other_keys_goes_through_torchrl(monkeypatch):
+    """TorchRL's add writes what it has and adds new keys: the lean buffer hands it over, then
+    plans again with the new key."""
+    a, b = _pair()
+    _fill(a, b, n=9)  # the ring wrapped: every row written
+    missing = _transition(9).exclude("action")  # row 2 keeps its old action, in both
+    extra = _transition(10)
+    extra["other"] = torch.ones(1)
+    for t in (missing, extra):
+        assert a.add(t.clone()) == b.add(t.clone())
+    assert "other" in b.storage._storage.keys()
+    _torchrl_paths_fail_for(monkeypatch, b)
+    for i in range(11, 18):  # with the new key, by leaf: every row written again
+        t = _transition(i)
+        t["other"] = torch.full((1,), float(i))
+        assert a.add(t.clone()) == b.add(t.clone())
+    _assert_same(a, b)
 
 
 @pytest.mark.parametrize("how", ["dumps", "state_dict"])
@@ -235,12 +258,23 @@ def test_a_run_with_the_lean_buffer_is_the_torchrl_buffers_run(tmp_path, recipe)
         if recipe == "experts":
             cfg = compose("experts", ["env.id=Pendulum-v1", *common])
             trainer = build_rl_run(cfg, 0, tmp_path / buffer)
+            trainer.cfg.total_steps = 120  # TorchRL's add initializes the storage, then lean
+            trainer.train()
+            trainer.cfg.total_steps = 140
         else:
             cfg = compose("off_policy_airl", ["env.id=PointMazeLeft-v0", *common, "trainer.schedule=step",
                                               "discriminator.batch_size=16",
                                               "discriminator.hidden=[8,8]", "demos.n_trajectories=2"])
             trainer = build_imitation_run(cfg, 0, tmp_path / buffer)
-        trainer.train()
+            trainer.cfg.total_steps = 120
+            trainer.train()
+            trainer.cfg.total_steps = 140
+        if buffer == "lean":  # the rest of the run (D's policy batch, the relabeled batches) by leaf
+            with pytest.MonkeyPatch.context() as mp:
+                _torchrl_paths_fail_for(mp, trainer.replay_buffer)
+                trainer.train()
+        else:
+            trainer.train()
         return trainer
 
     lean, plain = run("lean"), run("torchrl")
@@ -304,9 +338,52 @@ def test_entries_that_are_not_tensors_go_through_torchrl():
     assert b.sample()["name"] == names_a
 
 
-def test_delayed_init_goes_through_torchrl_first():
+def test_delayed_init_goes_through_torchrl_first(monkeypatch):
     a = TensorDictReplayBuffer(storage=LazyTensorStorage(7), batch_size=5, delayed_init=True)
     b = LeanReplayBuffer(storage=LazyTensorStorage(7), batch_size=5, delayed_init=True)
-    _fill(a, b, n=9)
+    _fill(a, b, n=1)
+    _torchrl_paths_fail_for(monkeypatch, b)
+    _fill(a, b, n=8, start=1)
     assert b.lean_reason() is None
     _assert_same(a, b)
+
+
+def test_a_copy_writes_into_its_own_storage():
+    import copy
+
+    a, b = _pair()
+    _fill(a, b, n=4)
+    b.sample()  # planned
+    a.sample()
+    a2, b2 = copy.deepcopy(a), copy.deepcopy(b)
+    _fill(a2, b2, n=5, start=4)
+    _assert_same(a2, b2)
+    _assert_same(a, b)  # the originals untouched
+    assert b2.storage._storage.get("observation").data_ptr() != b.storage._storage.get("observation").data_ptr()
+
+
+def test_item_assignment_adding_a_key_is_seen():
+    a, b = _pair()
+    _fill(a, b, n=3)
+    b.sample()
+    row = _transition(50)
+    row["other"] = torch.ones(1)
+    a[1] = row.clone()
+    b[1] = row.clone()
+    torch.manual_seed(0)
+    sa = a.sample()
+    torch.manual_seed(0)
+    sb = b.sample()
+    assert "other" in sb.keys() and (sa == sb).all()
+
+
+def test_a_shared_buffer_or_storage_goes_through_torchrl():
+    b = LeanReplayBuffer(storage=LazyTensorStorage(5), batch_size=2, shared=True)
+    b.add(_transition(0))
+    assert "shared" in b.lean_reason()
+    c = LeanReplayBuffer(storage=LazyTensorStorage(5), batch_size=2)
+    c.add(_transition(0))
+    c.add(_transition(1))
+    assert c._lean()
+    c.storage._storage.lock_()  # locked after the plan: seen on the next call
+    assert not c._lean() and "locked" in c.lean_reason()

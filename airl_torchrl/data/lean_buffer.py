@@ -7,24 +7,30 @@ storage's leaves at the writer's cursor, and its ``sample`` reads them at the sa
 Both leave the buffer as TorchRL's own ``add`` and ``sample`` do:
 - ``add``: the stored values and ``index``; the writer's cursor and write count; the storage's
   length, last cursor and mutation revision; the sampler and the attached entities told; waiters
-  notified. The caller's transition is not modified (TorchRL writes into a shallow copy too);
+  notified. The caller's transition is not modified (TorchRL writes into a shallow copy too). A
+  transition with other keys than the storage's goes through TorchRL's ``add``;
 - ``sample``: the same draw (``torch.randint`` over the storage, with its generator, on its
-  device), the buffer's transforms applied, ``index`` set, the sample counters counted.
+  device), the buffer's transforms applied (they see the stored ``index`` entry, as TorchRL's
+  do), ``index`` set to the draw, the sample counters counted.
 
 Why: right after a gradient update, with the caches cold, TorchRL's ``add`` and ``sample`` each
 cost ~0.25 ms more than these on a 2-core CPU (docs/performance.md, seventeenth session).
 
-Only the configuration whose behaviour this module writes out takes the lean path: exactly a
-``LeanReplayBuffer`` with a batch size, an initialized one-dimensional ``LazyTensorStorage`` of
-tensors (not shared, not locked, no slot generations), ``TensorDictRoundRobinWriter`` without
-generations, ``RandomSampler``, TorchRL's identity collate, no prefetch, no pinned memory, no
-sample unit, no consuming, and transforms whose inverse is the identity. Anything else (and the
-first ``add``, which initializes the storage) goes through TorchRL. The plan is checked again
-whenever the storage, its tensors' container, the writer, the sampler or any transform is another
-object than when it was made, and after every write through TorchRL (which may add keys); a
-transform appended later is honoured. ``extend``, checkpoints (``dumps``/``loads``,
-``state_dict``) and every other method are TorchRL's. Single-threaded use only: TorchRL's replay
-and write locks are not taken.
+Only the configuration whose behaviour this module writes out takes the lean path (see
+:meth:`LeanReplayBuffer.lean_reason`): a batch size; an initialized one-dimensional
+``LazyTensorStorage`` of tensors, not shared, not locked, without slot generations, whose nested
+TensorDicts have one batch dimension and hold entries; ``TensorDictRoundRobinWriter`` without
+generations; ``RandomSampler``; TorchRL's identity collate; a buffer that is not shared; no
+prefetch, pinned memory, sample unit or consuming; and a plain ``Compose`` of transforms with no
+inverse (no ``in_keys_inv``, the base ``_inv_call``: their ``inv`` returns its input). Anything
+else, and the first ``add`` (which initializes the storage), goes through TorchRL.
+
+The plan is made again when the storage, its TensorDict, the writer, the sampler or a transform
+is another object than when it was made; after writes through the buffer (``extend``, item
+assignment, a fallback ``add``: they may add keys); after loading, emptying or copying. Writes
+to the storage itself (``rb.storage.set``) are not seen: write through the buffer. Locking the
+storage, or slot generations installed later by another buffer, are checked on every call.
+Single-threaded use only: TorchRL's replay and write locks are not taken.
 """
 from __future__ import annotations
 
@@ -36,9 +42,11 @@ from tensordict.nn.utils import _set_dispatch_td_nn_modules
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.storages.utils import _collate_id
 from torchrl.data.replay_buffers.writers import TensorDictRoundRobinWriter
-from torchrl.envs.transforms import Transform
+from torchrl.envs.transforms import Compose, Transform
 
 INDEX = "index"
+# refusals that a write through TorchRL can lift: plan again after one
+_TRANSIENT = ("not initialized", "no index entry")
 
 
 def _inverse_is_identity(t: Transform) -> bool:
@@ -55,15 +63,18 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
     _lean_leaves: dict | None = None  # the storage's tensors (all but index), by key
     _lean_index: torch.Tensor | None = None  # the storage's index entry
     _lean_keyset: frozenset = frozenset()  # the keys a transition must have (index aside)
+    _lean_refusal: str | None = None  # why the plan was refused, if it was
 
     # ---------------------------------------------------------------- plan
     def _config_key(self) -> tuple:
         st = self._storage
         transforms = tuple(self._transform.transforms) if self._transform is not None else ()
-        return (st, getattr(st, "_storage", None), self._writer, self._sampler, *transforms)
+        return (st, getattr(st, "_storage", None), self._writer, self._sampler, self._transform,
+                *transforms)
 
     def lean_reason(self) -> str | None:
-        """Why the lean path is not taken now, or None when it is."""
+        """Why the lean path is not taken, or None when it is, checked now from scratch (the
+        calls follow the plan, made again as the module docstring says)."""
         if getattr(self, "_delayed_init", False) and not self.initialized:
             return "the buffer is not initialized yet (delayed_init)"
         st, w = self._storage, self._writer
@@ -71,19 +82,25 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
             return f"a subclass ({type(self).__name__})"
         if self._batch_size is None:
             return "no batch size"
+        if getattr(self, "shared", False):
+            return "a shared buffer"
         if type(st) is not LazyTensorStorage:
             return f"storage {type(st).__name__}, not LazyTensorStorage"
         if not st.initialized:
             return "the storage is not initialized yet"
-        if st.ndim != 1 or not isinstance(st._storage, TensorDict):
+        td = st._storage
+        if st.ndim != 1 or type(td) is not TensorDict:
             return "not a one-dimensional TensorDict storage"
-        if st._storage_keys is not None or st._storage.is_locked:
+        if st._storage_keys is not None or td.is_locked:
             return "a shared or locked storage"
         if getattr(st, "_slot_generations", None) is not None:
             return "the storage tracks slot generations"
-        if any(True for _ in st._storage.non_tensor_items(True)) or not all(
-                type(v) is torch.Tensor for v in st._storage.values(True, True)):
+        if any(True for _ in td.non_tensor_items(True)) or not all(
+                type(v) is torch.Tensor for v in td.values(True, True)):
             return "entries that are not tensors"
+        nested = [v for v in td.values(True) if isinstance(v, TensorDictBase)]
+        if any(type(v) is not TensorDict or v.batch_dims != 1 or v.is_empty() for v in nested):
+            return "a nested TensorDict with more batch dimensions, or empty"
         if type(w) is not TensorDictRoundRobinWriter or w._track_generations:
             return f"writer {type(w).__name__} (generations tracked: {w._track_generations})"
         if type(self._sampler) is not RandomSampler:
@@ -92,9 +109,10 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
             return "a collate function, pinned memory or prefetching"
         if self._sample_unit is not None or self._is_consuming():
             return "a sample unit or a consuming sampler"
-        if self._transform is not None and not all(map(_inverse_is_identity, self._transform.transforms)):
+        if self._transform is not None and (type(self._transform) is not Compose or not all(
+                map(_inverse_is_identity, self._transform.transforms))):
             return "a transform with an inverse"
-        if INDEX not in st._storage.keys():
+        if INDEX not in td.keys():
             return "no index entry in the storage"
         return None
 
@@ -105,49 +123,63 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         if len(key) != len(self._lean_key) or any(a is not b for a, b in zip(key, self._lean_key)):
             self._forget_plan()
             self._lean_key = key
-            if self.lean_reason() is None:
+            self._lean_refusal = self.lean_reason()
+            if self._lean_refusal is None:
                 td = self._storage._storage
                 self._lean_leaves = {k: td.get(k) for k in td.keys(True, True) if k != INDEX}
                 self._lean_index = td.get(INDEX)
                 self._lean_keyset = frozenset(self._lean_leaves)
-        return self._lean_leaves is not None
+        if self._lean_leaves is None:
+            return False
+        st = self._storage  # what can change on the same objects: checked on every call
+        return (st._storage_keys is None and not st._storage.is_locked
+                and getattr(st, "_slot_generations", None) is None)
 
     def _forget_plan(self) -> None:
-        # a write through TorchRL may add keys; loading or emptying may replace the storage's
-        # tensors (TorchRL's copy into them today): plan again at the next call
         self._lean_key = ()
-        self._lean_leaves = self._lean_index = None
+        self._lean_leaves = self._lean_index = self._lean_refusal = None
         self._lean_keyset = frozenset()
 
+    def _through_torchrl(self, write, *args, **kwargs):
+        """A write by TorchRL's ``write``: it may initialize the storage or add keys, so plan
+        again after it (a standing refusal, e.g. a transform with an inverse, is kept)."""
+        replan = (self._lean_leaves is not None or self._lean_refusal is None
+                  or any(r in self._lean_refusal for r in _TRANSIENT))
+        try:
+            return write(*args, **kwargs)
+        finally:
+            if replan:
+                self._forget_plan()
+
+    def __getstate__(self):
+        state = super().__getstate__()
+        for k in [k for k in state if k.startswith("_lean_")]:  # a copy plans on its own tensors
+            del state[k]
+        return state
+
     def loads(self, *args, **kwargs):
-        self._forget_plan()
-        return super().loads(*args, **kwargs)
+        return self._through_torchrl(super().loads, *args, **kwargs)
 
     def load_state_dict(self, *args, **kwargs):
-        self._forget_plan()
-        return super().load_state_dict(*args, **kwargs)
+        return self._through_torchrl(super().load_state_dict, *args, **kwargs)
 
     def empty(self, *args, **kwargs):
-        self._forget_plan()
-        return super().empty(*args, **kwargs)
+        return self._through_torchrl(super().empty, *args, **kwargs)
 
     def extend(self, *args, **kwargs):
-        out = super().extend(*args, **kwargs)
-        self._forget_plan()
-        return out
+        return self._through_torchrl(super().extend, *args, **kwargs)
+
+    def __setitem__(self, index, value) -> None:
+        return self._through_torchrl(super().__setitem__, index, value)
 
     # ---------------------------------------------------------------- add
     def add(self, data: TensorDictBase) -> int:
         if data.batch_dims or self._service_shutdown or not self._lean():
-            out = super().add(data)
-            self._forget_plan()  # the first add initializes the storage; any may add keys
-            return out
+            return self._through_torchrl(super().add, data)
         keys = set(data.keys(True, True))
         keys.discard(INDEX)  # TorchRL overwrites a transition's own index
-        if keys != self._lean_keyset:
-            raise ValueError(f"LeanReplayBuffer.add: the transition's keys are not the storage's; "
-                             f"missing {sorted(map(str, self._lean_keyset - keys))}, extra "
-                             f"{sorted(map(str, keys - self._lean_keyset))}")
+        if keys != self._lean_keyset:  # TorchRL's add fills what it can (and adds keys)
+            return self._through_torchrl(super().add, data)
         st, w = self._storage, self._writer
         # TensorDictRoundRobinWriter.add: the cursor first, then the write
         i = w._cursor
@@ -166,23 +198,25 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         return i
 
     # ---------------------------------------------------------------- read and sample
-    def _rows(self, index: torch.Tensor, length: int | None = None) -> TensorDict:
-        """The storage's tensors (all but index) at ``index``, of the first ``length`` rows."""
+    def _rows(self, index: torch.Tensor, length: int) -> TensorDict:
+        """The storage's tensors (index aside) at ``index`` of its first ``length`` rows."""
         leaves = self._lean_leaves.items()
-        if length is not None:
+        if length < self._storage.max_size:  # what TorchRL's storage indexes: the rows written
             leaves = [(k, leaf[:length]) for k, leaf in leaves]
-        return TensorDict({k: leaf[index] for k, leaf in leaves}, index.shape,
-                          device=self._storage._storage.device)
+        rows = {k: leaf[index] for k, leaf in leaves}
+        return TensorDict(rows, index.shape, device=self._storage._storage.device)
 
     def read(self, index: torch.Tensor) -> TensorDict:
         """The storage's rows at ``index``, every entry (``index`` included), no transform:
         ``self.storage[index]`` (which indexes the rows written so far), by leaf where the lean
-        path is taken."""
-        if not self._lean():
-            return self._storage[index]
+        path is taken and ``index`` is a tensor of integers."""
+        if (not isinstance(index, torch.Tensor) or index.dtype not in (torch.int64, torch.int32)
+                or not self._lean()):
+            return self.storage[index]
         n = len(self._storage)
         td = self._rows(index, n)
-        td.set(INDEX, self._lean_index[:n][index])
+        td.set(INDEX, self._lean_index[:n][index] if n < self._storage.max_size
+               else self._lean_index[index])
         return td
 
     def sample(self, batch_size: int | None = None, return_info: bool = False, *args, **kwargs) -> Any:
@@ -195,13 +229,12 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         # RandomSampler.sample: storage._rand_given_ndim
         index = torch.randint(0, len(st), (batch_size,), generator=st._rng,
                               device=getattr(st, "device", None))
-        data = self._rows(index)
-        # the storage's index entry holds each row's position (the writer writes it): the draw
-        data.set(INDEX, index)
+        data = self._rows(index, st.max_size)  # a draw below len: no slice needed
         if self._transform is not None and len(self._transform):
+            data.set(INDEX, self._lean_index[index])  # what TorchRL's transforms see
             with _set_dispatch_td_nn_modules(True):
                 data = self._transform(data)
-            data.set(INDEX, index)  # TorchRL sets it after the transforms
+        data.set(INDEX, index)  # TorchRL sets the draw after the transforms
         self._increment_counter("_sample_call_count_value", 1)
         self._increment_counter("_sampled_item_count_value", batch_size)
         return data
