@@ -387,3 +387,36 @@ def test_a_shared_buffer_or_storage_goes_through_torchrl():
     assert c._lean()
     c.storage._storage.lock_()  # locked after the plan: seen on the next call
     assert not c._lean() and "locked" in c.lean_reason()
+
+
+def test_a_refusal_that_a_write_lifts_is_checked_again(monkeypatch):
+    """An empty nested TensorDict is refused until extend fills it; then the lean path runs."""
+    def with_info(i, filled):
+        t = _transition(i)
+        t["info"] = TensorDict({"x": torch.ones(1) * i} if filled else {}, [])
+        return t
+
+    a, b = _pair()
+    for i in range(2):
+        a.add(with_info(i, False))
+        b.add(with_info(i, False))
+    assert "empty nested" in b.lean_reason() and not b._lean()
+    batch = torch.stack([with_info(i, True) for i in range(2, 4)])
+    a.extend(batch.clone())
+    b.extend(batch.clone())
+    assert b.lean_reason() is None
+    _torchrl_paths_fail_for(monkeypatch, b)
+    for i in range(4, 9):
+        t = with_info(i, True)
+        assert a.add(t.clone()) == b.add(t.clone())
+    _assert_same(a, b)
+
+
+def test_a_transition_missing_a_key_keeps_the_plan():
+    a, b = _pair()
+    _fill(a, b, n=3)
+    assert b._lean()
+    plan = b._lean_leaves
+    t = _transition(3).exclude("action")
+    assert a.add(t.clone()) == b.add(t.clone())  # through TorchRL: no key added
+    assert b._lean_leaves is plan and b._lean()

@@ -45,8 +45,11 @@ from torchrl.data.replay_buffers.writers import TensorDictRoundRobinWriter
 from torchrl.envs.transforms import Compose, Transform
 
 INDEX = "index"
-# refusals that a write through TorchRL can lift: plan again after one
-_TRANSIENT = ("not initialized", "no index entry")
+# refusals that no write can lift (the buffer's parts, or what a write cannot remove); after a
+# write through TorchRL every other refusal is checked again
+_STANDING = ("a subclass", "no batch size", "a shared buffer", "storage ", "a shared or locked",
+             "the storage tracks", "entries that are not tensors", "not a one-dimensional",
+             "writer ", "sampler ", "a collate", "a sample unit", "a transform with an inverse")
 
 
 def _inverse_is_identity(t: Transform) -> bool:
@@ -99,8 +102,10 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
                 type(v) is torch.Tensor for v in td.values(True, True)):
             return "entries that are not tensors"
         nested = [v for v in td.values(True) if isinstance(v, TensorDictBase)]
-        if any(type(v) is not TensorDict or v.batch_dims != 1 or v.is_empty() for v in nested):
-            return "a nested TensorDict with more batch dimensions, or empty"
+        if any(type(v) is not TensorDict or v.batch_dims != 1 for v in nested):
+            return "a nested TensorDict of another type or with more batch dimensions"
+        if any(v.is_empty() for v in nested):
+            return "an empty nested TensorDict"
         if type(w) is not TensorDictRoundRobinWriter or w._track_generations:
             return f"writer {type(w).__name__} (generations tracked: {w._track_generations})"
         if type(self._sampler) is not RandomSampler:
@@ -140,11 +145,12 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         self._lean_leaves = self._lean_index = self._lean_refusal = None
         self._lean_keyset = frozenset()
 
-    def _through_torchrl(self, write, *args, **kwargs):
+    def _through_torchrl(self, write, *args, replan: bool = True, **kwargs):
         """A write by TorchRL's ``write``: it may initialize the storage or add keys, so plan
-        again after it (a standing refusal, e.g. a transform with an inverse, is kept)."""
-        replan = (self._lean_leaves is not None or self._lean_refusal is None
-                  or any(r in self._lean_refusal for r in _TRANSIENT))
+        again after it, unless ``replan`` is False or the refusal is one no write can lift
+        (e.g. a transform with an inverse)."""
+        refusal = self._lean_refusal
+        replan = replan and (refusal is None or not refusal.startswith(_STANDING))
         try:
             return write(*args, **kwargs)
         finally:
@@ -178,8 +184,8 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
             return self._through_torchrl(super().add, data)
         keys = set(data.keys(True, True))
         keys.discard(INDEX)  # TorchRL overwrites a transition's own index
-        if keys != self._lean_keyset:  # TorchRL's add fills what it can (and adds keys)
-            return self._through_torchrl(super().add, data)
+        if keys != self._lean_keyset:  # TorchRL's add fills what it has; new keys: plan again
+            return self._through_torchrl(super().add, data, replan=bool(keys - self._lean_keyset))
         st, w = self._storage, self._writer
         # TensorDictRoundRobinWriter.add: the cursor first, then the write
         i = w._cursor
