@@ -57,6 +57,16 @@ def _inverse_is_identity(t: Transform) -> bool:
     return type(t)._inv_call is Transform._inv_call and not t.in_keys_inv
 
 
+def _storage_state_refusal(st: LazyTensorStorage) -> str | None:
+    """What can change on an initialized storage without replacing it: a lock (TorchRL then
+    filters keys), slot generations installed by another buffer's writer."""
+    if st._storage_keys is not None or st._storage.is_locked:
+        return "a shared or locked storage"
+    if getattr(st, "_slot_generations", None) is not None:
+        return "the storage tracks slot generations"
+    return None
+
+
 class LeanReplayBuffer(TensorDictReplayBuffer):
     """TensorDictReplayBuffer whose ``add`` (one transition) and ``sample`` take the lean path
     where this buffer's configuration allows it (module docstring); TorchRL's otherwise."""
@@ -94,10 +104,8 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         td = st._storage
         if st.ndim != 1 or type(td) is not TensorDict:
             return "not a one-dimensional TensorDict storage"
-        if st._storage_keys is not None or td.is_locked:
-            return "a shared or locked storage"
-        if getattr(st, "_slot_generations", None) is not None:
-            return "the storage tracks slot generations"
+        if (reason := _storage_state_refusal(st)) is not None:
+            return reason
         if any(True for _ in td.non_tensor_items(True)) or not all(
                 type(v) is torch.Tensor for v in td.values(True, True)):
             return "entries that are not tensors"
@@ -136,9 +144,7 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
                 self._lean_keyset = frozenset(self._lean_leaves)
         if self._lean_leaves is None:
             return False
-        st = self._storage  # what can change on the same objects: checked on every call
-        return (st._storage_keys is None and not st._storage.is_locked
-                and getattr(st, "_slot_generations", None) is None)
+        return _storage_state_refusal(self._storage) is None  # it can change on the same objects
 
     def _forget_plan(self) -> None:
         self._lean_key = ()
