@@ -168,12 +168,9 @@ class DiscriminatorUpdate:
 
     def __init__(self, loss, optimizer, expert_buffer, policy_buffer, batch_size: int,
                  policy_window: int | None = None, max_updates: int | None = None,
-                 compile: bool = False, backward: str = "autograd",
-                 expert_from_storage: bool = False):
+                 compile: bool = False, backward: str = "autograd"):
         self.loss, self.optimizer = loss, optimizer
         self.expert_buffer, self.policy_buffer = expert_buffer, policy_buffer
-        # the expert buffer is a plain uniform one (build_imitation_run's): read its storage
-        self.expert_from_storage = expert_from_storage
         self.batch_size, self.policy_window = batch_size, policy_window
         self.max_updates = max_updates
         self.updates = 0
@@ -227,19 +224,10 @@ class DiscriminatorUpdate:
         return (self.policy_buffer._writer._cursor - 1 - age) % n
 
     def expert_batch(self) -> TensorDictBase:
-        """An expert batch: ``sample``, or with ``expert_from_storage`` (a one-dimensional
-        tensor storage, TorchRL's ``RandomSampler``, no prefetch: the buffer
-        :func:`build_imitation_run` makes) the storage read at the sampler's own draw
-        (``torch.randint`` over the storage, with its generator, on its device): the same batch
-        as ``sample``, ~0.1 ms sooner (docs/performance.md, sixteenth session). A transform
-        appended later is honoured: the buffer is then sampled."""
-        eb = self.expert_buffer
-        if self.expert_from_storage and not len(eb._transform):
-            # the storage's own draw (its _rand_given_ndim): its generator, if set, on its device
-            idx = torch.randint(len(eb), (self.batch_size,), device=eb.storage.device,
-                                generator=getattr(eb.storage, "_rng", None))
-            return eb.storage[idx]
-        return eb.sample(self.batch_size)
+        """An expert batch: the expert buffer's ``sample`` (a ``LeanReplayBuffer``, as
+        :func:`build_imitation_run` makes with ``trainer.buffer=lean``, reads its storage by
+        leaf at the sampler's own draw)."""
+        return self.expert_buffer.sample(self.batch_size)
 
     def batch(self) -> TensorDict:
         """D's batch: ``{"expert": ..., "policy": ...}``. The policy half is read from the
@@ -331,10 +319,10 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     # only what D reads of the expert's transitions (and the absorbing states' weights)
     expert_buffer = expert.replay_buffer(
         dcfg.batch_size, device=device,
-        keys=[*half_keys(loss, loss.tensor_keys.expert), loss.tensor_keys.weight])
+        keys=[*half_keys(loss, loss.tensor_keys.expert), loss.tensor_keys.weight], kind=tcfg.buffer)
     disc_update = DiscriminatorUpdate(loss, disc_opt, expert_buffer, replay_buffer, dcfg.batch_size,
                                       dcfg.policy_window, dcfg.max_updates, dcfg.compile,
-                                      dcfg.backward, expert_from_storage=True)
+                                      dcfg.backward)
     phases = [("discriminator", disc_update),
               ("agent", lambda: agent.update(replay_buffer.sample()))]
     reward_meta = {"env_id": p.env_id, "method": dcfg.method, "absorbing": absorbing,

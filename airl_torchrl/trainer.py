@@ -29,13 +29,13 @@ import numpy as np
 import torch
 from tensordict import NestedKey, TensorDictBase, unravel_key
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from airl_torchrl.agents import OffPolicyAgent
-from airl_torchrl.data.lean_buffer import LeanReplayBuffer
+from airl_torchrl.data.lean_buffer import BUFFERS, make_replay_buffer  # noqa: F401 (re-exported)
 from airl_torchrl.envs.lean import LeanStepper, LeanUnsupported
 from airl_torchrl.evaluation import evaluate
 from airl_torchrl.guard import DivergenceError
@@ -48,7 +48,6 @@ ABSORBING_COUNT = AbsorbingState.COUNT_KEY
 SCHEDULES = ("step", "episode")
 COLLECTORS = ("torchrl", "direct", "lean")
 STORES = ("all", "update_keys")
-BUFFERS = ("torchrl", "lean")
 
 
 @dataclass
@@ -109,16 +108,6 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
-
-
-def make_replay_buffer(size: int, batch_size: int, device: str | torch.device = "cpu",
-                       kind: str = "torchrl") -> TensorDictReplayBuffer:
-    """A uniform buffer over a LazyTensorStorage: TorchRL's (``kind="torchrl"``) or its lean
-    subclass (``"lean"``: the same storage, state and draws, fewer per-call layers)."""
-    if kind not in BUFFERS:
-        raise ValueError(f"buffer must be one of {BUFFERS}, got {kind!r}")
-    cls = LeanReplayBuffer if kind == "lean" else TensorDictReplayBuffer
-    return cls(storage=LazyTensorStorage(size, device=device), batch_size=batch_size)
 
 
 Phase = Callable[[], "TensorDictBase | None"]  # None: the phase did nothing this call

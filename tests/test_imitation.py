@@ -173,65 +173,35 @@ def test_policy_window_draws_only_the_newest_transitions_of_the_ring_buffer():
     assert len(set(rb.storage[big.policy_indices()]["x"].flatten().tolist())) == 10  # window > buffer
 
 
-def test_expert_batch_is_the_buffers_own_draw_read_from_the_storage(tmp_path, monkeypatch):
-    """build_imitation_run's DiscriminatorUpdate reads the expert batch from the storage with
-    RandomSampler's draw: the batch ``sample`` gives for the same seed; a transform appended
-    later, or an update not told the buffer is plain, samples it."""
-    from torchrl.envs import Transform
+@pytest.mark.parametrize("buffer", ["lean", "torchrl"])
+def test_expert_batch_is_the_expert_buffers_sample(tmp_path, buffer):
+    """build_imitation_run's expert buffer keeps what D reads and follows ``trainer.buffer``:
+    D's expert batch is the buffer's ``sample`` (the lean one reads the storage by leaf, at
+    TorchRL's draw), the batch TorchRL's ``sample`` gives for the same seed."""
+    from torchrl.data import TensorDictReplayBuffer
 
-    from airl_torchrl.imitation import DiscriminatorUpdate
+    from airl_torchrl.data.lean_buffer import LeanReplayBuffer
 
-    trainer = build_imitation_run(tiny_cfg(tmp_path), 0, tmp_path)
+    trainer = build_imitation_run(tiny_cfg(tmp_path, trainer__buffer=buffer), 0, tmp_path)
     du = trainer.phases[0][1]
     eb = du.expert_buffer
+    assert type(eb) is (LeanReplayBuffer if buffer == "lean" else TensorDictReplayBuffer)
     # the buffer keeps what D reads (and the absorbing states' weights), and TorchRL's index
     assert set(eb.storage._storage.keys(True, True)) == {
         "observation", "action", ("next", "observation"), ("next", "terminated"), "weight", "index"}
     torch.manual_seed(3)
-    sampled = eb.sample(du.batch_size)
-    sample = eb.sample
-    with monkeypatch.context() as m:
-        m.setattr(eb, "sample", lambda *a, **k: pytest.fail("the storage was not read"))
-        torch.manual_seed(3)
-        direct = du.expert_batch()
-    assert direct.batch_size == (64,) and set(direct.keys(True, True)) == set(sampled.keys(True, True))
-    for key in direct.keys(True, True):  # the index too: the stored one is the drawn one
-        assert torch.equal(direct[key], sampled[key]), key
-
-    class Doubled(Transform):
-        def forward(self, td):
-            return td.set("observation", td["observation"] * 2)
-
-    plain = DiscriminatorUpdate(du.loss, None, eb, du.policy_buffer, 64)  # not told: sampled
+    sampled = TensorDictReplayBuffer.sample(eb, du.batch_size)  # TorchRL's own
     calls = []
-    monkeypatch.setattr(eb, "sample", lambda n: calls.append(n) or sample(n))
-    plain.expert_batch()
-    assert calls == [64]
-    eb.append_transform(Doubled())
-    torch.manual_seed(3)
-    through = du.expert_batch()
-    assert calls == [64, 64]
-    assert torch.equal(through["observation"], direct["observation"] * 2)
-    eb._transform.pop(0)
-    eb.set_rng(torch.Generator().manual_seed(5))  # the buffer's own generator: both use it
-    own = du.expert_batch()
-    eb.set_rng(torch.Generator().manual_seed(5))
-    assert calls == [64, 64] and torch.equal(own["index"], eb.sample(64)["index"])
-
-
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
-def test_expert_batch_on_a_gpu_is_the_samplers_draw():
-    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-
-    from airl_torchrl.imitation import DiscriminatorUpdate
-
-    eb = TensorDictReplayBuffer(storage=LazyTensorStorage(100, device="cuda"), batch_size=8)
-    eb.extend(TensorDict({"x": torch.arange(100.0)}, [100]))
-    du = DiscriminatorUpdate(None, None, eb, None, 8, expert_from_storage=True)
-    torch.manual_seed(0)
-    direct = du.expert_batch()
-    torch.manual_seed(0)
-    assert torch.equal(direct["x"], eb.sample(8)["x"])
+    original = TensorDictReplayBuffer._sample
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(TensorDictReplayBuffer, "_sample",
+                  lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
+        torch.manual_seed(3)
+        batch = du.expert_batch()
+    assert calls == ([] if buffer == "lean" else [1])  # lean: not TorchRL's path
+    assert batch.batch_size == (64,) and set(batch.keys(True, True)) == set(sampled.keys(True, True))
+    for key in batch.keys(True, True):  # the index too: the stored one is the drawn one
+        assert torch.equal(batch[key], sampled[key]), key
 
 
 def test_compiled_discriminator_relabels_the_generators_batches_as_the_eager_reward(tmp_path):

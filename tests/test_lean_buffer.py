@@ -272,6 +272,8 @@ def test_a_run_with_the_lean_buffer_is_the_torchrl_buffers_run(tmp_path, recipe)
         if buffer == "lean":  # the rest of the run (D's policy batch, the relabeled batches) by leaf
             with pytest.MonkeyPatch.context() as mp:
                 _torchrl_paths_fail_for(mp, trainer.replay_buffer)
+                if recipe != "experts":  # D's expert batch too
+                    _torchrl_paths_fail_for(mp, trainer.phases[0][1].expert_buffer)
                 trainer.train()
         else:
             trainer.train()
@@ -285,6 +287,9 @@ def test_a_run_with_the_lean_buffer_is_the_torchrl_buffers_run(tmp_path, recipe)
     if recipe != "experts":
         assert lean.phases[0][1].updates == plain.phases[0][1].updates > 0
         modules += [lean.reward_loss, plain.reward_loss]
+    if recipe != "experts":  # the expert buffers: the same kind as the generator's
+        assert type(lean.phases[0][1].expert_buffer) is LeanReplayBuffer
+        assert type(plain.phases[0][1].expert_buffer) is TensorDictReplayBuffer
     for m_lean, m_plain in zip(modules[::2], modules[1::2]):
         for x, y in zip(m_lean.parameters(), m_plain.parameters()):
             assert torch.equal(x, y)
@@ -420,3 +425,18 @@ def test_a_transition_missing_a_key_keeps_the_plan():
     t = _transition(3).exclude("action")
     assert a.add(t.clone()) == b.add(t.clone())  # through TorchRL: no key added
     assert b._lean_leaves is plan and b._lean()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
+def test_a_lean_sample_on_a_gpu_is_torchrls_draw():
+    a = TensorDictReplayBuffer(storage=LazyTensorStorage(100, device="cuda"), batch_size=8)
+    b = LeanReplayBuffer(storage=LazyTensorStorage(100, device="cuda"), batch_size=8)
+    for rb in (a, b):
+        rb.extend(TensorDict({"x": torch.arange(100.0)}, [100]))
+    assert b.lean_reason() is None
+    torch.manual_seed(0)
+    mine = b.sample()
+    torch.manual_seed(0)
+    theirs = a.sample()
+    assert mine["x"].device.type == "cuda"
+    assert torch.equal(mine["x"], theirs["x"]) and torch.equal(mine["index"], theirs["index"])

@@ -252,4 +252,19 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         return data
 
 
-__all__ = ["LeanReplayBuffer"]
+BUFFERS = ("torchrl", "lean")
+
+
+def make_replay_buffer(size: int, batch_size: int, device: str | torch.device = "cpu",
+                       kind: str = "torchrl", transform: Transform | None = None
+                       ) -> TensorDictReplayBuffer:
+    """A uniform buffer over a LazyTensorStorage: TorchRL's (``kind="torchrl"``) or its lean
+    subclass (``"lean"``: the same storage, state and draws, fewer per-call layers)."""
+    if kind not in BUFFERS:
+        raise ValueError(f"buffer must be one of {BUFFERS}, got {kind!r}")
+    cls = LeanReplayBuffer if kind == "lean" else TensorDictReplayBuffer
+    return cls(storage=LazyTensorStorage(size, device=device), batch_size=batch_size,
+               transform=transform)
+
+
+__all__ = ["BUFFERS", "LeanReplayBuffer", "make_replay_buffer"]
