@@ -242,10 +242,10 @@ def test_the_trainer_option_picks_the_buffer():
         TrainerConfig(buffer="fast")
 
 
-@pytest.mark.parametrize("recipe", ["experts", "off_policy_airl"])
+@pytest.mark.parametrize("recipe", ["experts", "off_policy_airl", "dac"])
 def test_a_run_with_the_lean_buffer_is_the_torchrl_buffers_run(tmp_path, recipe):
-    """The same transitions, batches and updates, to the bit (SAC, and AIRL with D's policy
-    batch read by leaf and the generator's batch relabeled)."""
+    """The same transitions, batches and updates, to the bit (SAC; AIRL and DAC with D's expert
+    batch sampled and its policy batch read by leaf, and the generator's batch relabeled)."""
     from airl_torchrl.cli import compose
     from airl_torchrl.experiment import build_rl_run
     from airl_torchrl.imitation import build_imitation_run
@@ -262,9 +262,9 @@ def test_a_run_with_the_lean_buffer_is_the_torchrl_buffers_run(tmp_path, recipe)
             trainer.train()
             trainer.cfg.total_steps = 140
         else:
-            cfg = compose("off_policy_airl", ["env.id=PointMazeLeft-v0", *common, "trainer.schedule=step",
-                                              "discriminator.batch_size=16",
-                                              "discriminator.hidden=[8,8]", "demos.n_trajectories=2"])
+            cfg = compose(recipe, ["env.id=PointMazeLeft-v0", *common, "trainer.schedule=step",
+                                   "discriminator.batch_size=16",
+                                   "discriminator.hidden=[8,8]", "demos.n_trajectories=2"])
             trainer = build_imitation_run(cfg, 0, tmp_path / buffer)
             trainer.cfg.total_steps = 120
             trainer.train()
@@ -284,10 +284,9 @@ def test_a_run_with_the_lean_buffer_is_the_torchrl_buffers_run(tmp_path, recipe)
     assert type(plain.replay_buffer) is TensorDictReplayBuffer
     _assert_same(plain.replay_buffer, lean.replay_buffer)
     modules = [lean.agent.loss, plain.agent.loss]
-    if recipe != "experts":
+    if recipe != "experts":  # the expert buffers: the same kind as the generator's
         assert lean.phases[0][1].updates == plain.phases[0][1].updates > 0
         modules += [lean.reward_loss, plain.reward_loss]
-    if recipe != "experts":  # the expert buffers: the same kind as the generator's
         assert type(lean.phases[0][1].expert_buffer) is LeanReplayBuffer
         assert type(plain.phases[0][1].expert_buffer) is TensorDictReplayBuffer
     for m_lean, m_plain in zip(modules[::2], modules[1::2]):
@@ -428,12 +427,13 @@ def test_a_transition_missing_a_key_keeps_the_plan():
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
-def test_a_lean_sample_on_a_gpu_is_torchrls_draw():
+def test_a_lean_sample_on_a_gpu_is_torchrls_draw(monkeypatch):
     a = TensorDictReplayBuffer(storage=LazyTensorStorage(100, device="cuda"), batch_size=8)
     b = LeanReplayBuffer(storage=LazyTensorStorage(100, device="cuda"), batch_size=8)
     for rb in (a, b):
         rb.extend(TensorDict({"x": torch.arange(100.0)}, [100]))
     assert b.lean_reason() is None
+    _torchrl_paths_fail_for(monkeypatch, b)  # what still samples b is the lean path
     torch.manual_seed(0)
     mine = b.sample()
     torch.manual_seed(0)

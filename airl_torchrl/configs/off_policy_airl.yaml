@@ -71,7 +71,7 @@ trainer:
   frames_per_batch: 1
   collector: lean        # lean (the gymnasium env stepped directly, make_env's transforms written out: direct's transitions, ~0.5 ms less per step; other envs: as direct) | direct (step the TorchRL env in the loop: the Collector's transitions, 1.1x faster) | torchrl (a TorchRL Collector)
   store: update_keys     # update_keys (the buffer keeps what the losses and D read) | all (every key of a transition)
-  buffer: lean           # lean (TorchRL's buffer, its one-transition add and uniform sample by leaf: the same storage and draws, ~0.5 ms less per step on a 2-core CPU) | torchrl
+  buffer: lean           # lean (TorchRL's buffer, its one-transition add and uniform sample by leaf: the same storage and draws, ~0.5 ms less per step on a 2-core CPU) | torchrl; D's expert buffer is of the same kind
   progress: true
   save_buffer: true     # checkpoints carry the replay buffer (needed to resume)
 seeds: [0]
