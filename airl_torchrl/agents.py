@@ -232,7 +232,7 @@ class OffPolicyAgent(nn.Module):
         if self.bf16 and self._device_type == "cpu" and not cpu_has_native_bf16():
             warnings.warn("agent.bf16=true on a CPU without AVX512-BF16 or AMX: bfloat16 is "
                           "emulated there and the update runs ~20x slower than in fp32 "
-                          "(docs/performance.md, fourteenth session); leave bf16 off",
+                          "(docs/performance_log.md, fourteenth session); leave bf16 off",
                           RuntimeWarning, stacklevel=2)
         # FastSACLoss derives its gradients by hand; every other loss uses autograd
         self.manual_backward = bool(config is not None and config.uses_manual_backward)

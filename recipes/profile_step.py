@@ -1,4 +1,4 @@
-"""Where an env step's time goes in the training loops (docs/performance.md, thirteenth session).
+"""Where an env step's time goes in the training loops (docs/performance_log.md, thirteenth session).
 
     python recipes/profile_step.py loop sac fast_all_manual_store_bf16_compile
     python recipes/profile_step.py parts sac fast_all_manual_store_bf16_compile

@@ -1,5 +1,5 @@
 """A TorchRL replay buffer whose one-transition ``add`` and uniform ``sample`` skip TorchRL's
-per-call layers (``trainer.buffer=lean``; docs/performance.md, seventeenth session).
+per-call layers (``trainer.buffer=lean``; docs/performance_log.md, seventeenth session).
 
 :class:`LeanReplayBuffer` is a :class:`~torchrl.data.TensorDictReplayBuffer` over a
 :class:`~torchrl.data.LazyTensorStorage`. Its ``add`` of one unbatched transition writes the
@@ -14,7 +14,7 @@ Both leave the buffer as TorchRL's own ``add`` and ``sample`` do:
   do), ``index`` set to the draw, the sample counters counted.
 
 Why: right after a gradient update, with the caches cold, TorchRL's ``add`` and ``sample`` each
-cost ~0.25 ms more than these on a 2-core CPU (docs/performance.md, seventeenth session).
+cost ~0.25 ms more than these on a 2-core CPU (docs/performance_log.md, seventeenth session).
 
 Only the configuration whose behaviour this module writes out takes the lean path (see
 :meth:`LeanReplayBuffer.lean_reason`): a batch size; an initialized one-dimensional

@@ -4,7 +4,7 @@ trainer's ``collector="lean"``.
 Why: a TorchRL env step spends most of its time around the gymnasium step (spec encoding, the
 transforms' hooks, done completion, ``step_mdp``, the reset check). Stepping the gymnasium env
 directly saves ~0.3-0.55 ms per env step on a CPU, ~7 % of a SAC loop with one update per env
-step (docs/performance.md, fifteenth session).
+step (docs/performance_log.md, fifteenth session).
 
 :class:`LeanStepper` writes out what make_env's transforms do to a step, for exactly that
 composition: ``DoubleToFloat`` (float32 observations and rewards), optionally

@@ -64,7 +64,8 @@ def mlp_with_input_grad(mlp: nn.Sequential, x: torch.Tensor) -> tuple[torch.Tens
 def tanh_by_sigmoid(x: torch.Tensor) -> torch.Tensor:
     """tanh(x) = 2 sigmoid(2x) - 1, within 2e-7 of ``torch.tanh``. Why: ``torch.tanh`` is slow on
     some CPUs, eagerly and in inductor's kernels alike (an AMD EPYC with AVX-512: 371 against
-    151 us eagerly, 324 against 162 compiled, on D's [1536, 100]; docs/performance.md)."""
+    151 us eagerly, 324 against 162 compiled, on D's [1536, 100]; docs/performance_log.md,
+    fifteenth session)."""
     return 2 * torch.sigmoid(2 * x) - 1
 
 
