@@ -5,7 +5,7 @@ update is one graph: the losses and their gradients, then :func:`guarded_adam_st
 soft target update. Eagerly, each update instead syncs with the host to check the losses and
 gradients, runs each optimizer's ``step()`` (Python overhead around a small fused kernel) and
 syncs again to check the parameters: ~1 ms of a ~4 ms SAC update on a CPU
-(docs/performance.md).
+(docs/performance_log.md, thirteenth session).
 
 The step is ``torch.optim.Adam``'s (no weight decay, no amsgrad), on the optimizer's own state
 tensors (``step``, ``exp_avg``, ``exp_avg_sq``), so checkpoints and resuming are unchanged. It

@@ -19,7 +19,7 @@ layers (Q-values, the Gaussian's parameters) in float32.
 :meth:`FastSACLoss.forward_backward` computes the same losses and sets their gradients derived by
 hand, without autograd (``AgentConfig.backward="manual"``, the recipes' default): autograd's
 gradients to float rounding (tests/test_manual_backward.py), ~1.15x faster per update on a CPU,
-~1.2-1.5x with bf16 hidden layers (docs/performance.md).
+~1.2-1.5x with bf16 hidden layers (docs/performance_log.md, twelfth session).
 
 Differences from ``SACLoss``: it does not write ``td_error`` into the input batch (nothing of
 ours uses prioritized replay, and writing into the input makes a compiled update recompile);
@@ -406,8 +406,8 @@ class FastSACExploration:
     """SAC's exploration policy read off a :class:`FastSACLoss`: a ~ pi(.|s) by
     :meth:`FastSACLoss.policy`, the actor module's sample for the same noise (the same draws,
     the action to float rounding), without the actor's TensorDict modules and distribution
-    object (docs/performance.md). A callable on a TensorDict for the trainer's direct
-    stepping, which samples in RANDOM exploration mode; it always samples."""
+    object (docs/performance_log.md, fourteenth session). A callable on a TensorDict for the
+    trainer's direct stepping, which samples in RANDOM exploration mode; it always samples."""
 
     def __init__(self, loss: FastSACLoss):
         self.loss = loss

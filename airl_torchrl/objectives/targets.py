@@ -9,7 +9,7 @@ class ForeachSoftUpdate(SoftUpdate):
     """TorchRL's :class:`~torchrl.objectives.SoftUpdate` (theta' <- theta' + tau (theta - theta'),
     the same ``lerp_`` to the bit), over every target leaf in one ``_foreach_lerp_`` call:
     TorchRL's steps each parameter group's TensorDict leaf by leaf, ~5x slower per update for
-    SAC's twin critics on a CPU (docs/performance.md)."""
+    SAC's twin critics on a CPU (docs/performance_log.md, thirteenth session)."""
 
     @property
     def tau(self) -> float:
