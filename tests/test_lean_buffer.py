@@ -158,7 +158,11 @@ def test_a_transform_with_an_inverse_goes_through_torchrl():
     for rb in (a, b):
         rb.append_transform(AddOneToAction())
     assert "inverse" in b.lean_reason()
+    checks = []
+    reason = b.lean_reason
+    b.lean_reason = lambda: checks.append(1) or reason()
     _fill(a, b, n=5, start=2)
+    assert len(checks) == 1  # a write through TorchRL cannot lift this refusal: checked once
     _assert_same(a, b)  # the inverse was applied on both
     assert torch.equal(b.storage._storage["action"][3], _transition(3)["action"] + 1)
 
@@ -166,6 +170,7 @@ def test_a_transform_with_an_inverse_goes_through_torchrl():
 def test_refusals_name_the_reason():
     b = LeanReplayBuffer(storage=LazyTensorStorage(5), batch_size=2)
     assert "not initialized" in b.lean_reason()
+    assert b.add(_transition(0)) == 0 and b.lean_reason() is None  # lifted by the first write
     from torchrl.data import LazyMemmapStorage, SamplerWithoutReplacement
     other = LeanReplayBuffer(storage=LazyTensorStorage(5), batch_size=2,
                              sampler=SamplerWithoutReplacement())

@@ -45,11 +45,9 @@ from torchrl.data.replay_buffers.writers import TensorDictRoundRobinWriter
 from torchrl.envs.transforms import Compose, Transform
 
 INDEX = "index"
-# refusals that no write can lift (the buffer's parts, or what a write cannot remove); after a
-# write through TorchRL every other refusal is checked again
-_STANDING = ("a subclass", "no batch size", "a shared buffer", "storage ", "a shared or locked",
-             "the storage tracks", "entries that are not tensors", "not a one-dimensional",
-             "writer ", "sampler ", "a collate", "a sample unit", "a transform with an inverse")
+class _Standing(str):
+    """A refusal that no write can lift (the buffer's parts, or what a write cannot remove).
+    After a write through TorchRL every other refusal is checked again."""
 
 
 def _inverse_is_identity(t: Transform) -> bool:
@@ -61,9 +59,9 @@ def _storage_state_refusal(st: LazyTensorStorage) -> str | None:
     """What can change on an initialized storage without replacing it: a lock (TorchRL then
     filters keys), slot generations installed by another buffer's writer."""
     if st._storage_keys is not None or st._storage.is_locked:
-        return "a shared or locked storage"
+        return _Standing("a shared or locked storage")
     if getattr(st, "_slot_generations", None) is not None:
-        return "the storage tracks slot generations"
+        return _Standing("the storage tracks slot generations")
     return None
 
 
@@ -92,39 +90,39 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
             return "the buffer is not initialized yet (delayed_init)"
         st, w = self._storage, self._writer
         if type(self) is not LeanReplayBuffer:
-            return f"a subclass ({type(self).__name__})"
+            return _Standing(f"a subclass ({type(self).__name__})")
         if self._batch_size is None:
-            return "no batch size"
+            return _Standing("no batch size")
         if getattr(self, "shared", False):
-            return "a shared buffer"
+            return _Standing("a shared buffer")
         if type(st) is not LazyTensorStorage:
-            return f"storage {type(st).__name__}, not LazyTensorStorage"
+            return _Standing(f"storage {type(st).__name__}, not LazyTensorStorage")
         if not st.initialized:
             return "the storage is not initialized yet"
         td = st._storage
         if st.ndim != 1 or type(td) is not TensorDict:
-            return "not a one-dimensional TensorDict storage"
+            return _Standing("not a one-dimensional TensorDict storage")
         if (reason := _storage_state_refusal(st)) is not None:
             return reason
         if any(True for _ in td.non_tensor_items(True)) or not all(
                 type(v) is torch.Tensor for v in td.values(True, True)):
-            return "entries that are not tensors"
+            return _Standing("entries that are not tensors")
         nested = [v for v in td.values(True) if isinstance(v, TensorDictBase)]
         if any(type(v) is not TensorDict or v.batch_dims != 1 for v in nested):
             return "a nested TensorDict of another type or with more batch dimensions"
         if any(v.is_empty() for v in nested):
             return "an empty nested TensorDict"
         if type(w) is not TensorDictRoundRobinWriter or w._track_generations:
-            return f"writer {type(w).__name__} (generations tracked: {w._track_generations})"
+            return _Standing(f"writer {type(w).__name__} (generations tracked: {w._track_generations})")
         if type(self._sampler) is not RandomSampler:
-            return f"sampler {type(self._sampler).__name__}, not RandomSampler"
+            return _Standing(f"sampler {type(self._sampler).__name__}, not RandomSampler")
         if self._collate_fn is not _collate_id or self._pin_memory or self._prefetch:
-            return "a collate function, pinned memory or prefetching"
+            return _Standing("a collate function, pinned memory or prefetching")
         if self._sample_unit is not None or self._is_consuming():
-            return "a sample unit or a consuming sampler"
+            return _Standing("a sample unit or a consuming sampler")
         if self._transform is not None and (type(self._transform) is not Compose or not all(
                 map(_inverse_is_identity, self._transform.transforms))):
-            return "a transform with an inverse"
+            return _Standing("a transform with an inverse")
         if INDEX not in td.keys():
             return "no index entry in the storage"
         return None
@@ -156,7 +154,7 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         again after it, unless ``replan`` is False or the refusal is one no write can lift
         (e.g. a transform with an inverse)."""
         refusal = self._lean_refusal
-        replan = replan and (refusal is None or not refusal.startswith(_STANDING))
+        replan = replan and not isinstance(refusal, _Standing)
         try:
             return write(*args, **kwargs)
         finally:
