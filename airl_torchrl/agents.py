@@ -77,8 +77,9 @@ class AgentConfig:
     # generator once a frozen learned reward no longer moves)
     lr_final: float | None = None
     lr_anneal: Sequence[int] | None = None
-    # Every `actor_every` critic updates, one actor update (TD3: 2; thesis' SAC in AIRL: 2)
-    actor_every: int = 1
+    # Every `actor_every` critic updates, one actor update (thesis' SAC in AIRL: 2). None: the
+    # algorithm's own, TD3's delayed policy update of 2 [37], every update for SAC and DDPG
+    actor_every: int | None = None
     # TD3 target-policy smoothing and the exploration noise of TD3/DDPG (fractions of max action)
     policy_noise: float = 0.2
     noise_clip: float = 0.5
@@ -147,6 +148,8 @@ class AgentConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if not 0 <= self.gamma < 1:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if self.actor_every is None:
+            self.actor_every = 2 if self.algorithm == "td3" else 1
         if self.actor_every < 1:
             raise ValueError(f"actor_every must be >= 1, got {self.actor_every}")
         if self.target_entropy != "auto" and not isinstance(self.target_entropy, (int, float)):

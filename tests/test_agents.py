@@ -55,15 +55,22 @@ def test_sac_holds_two_stacked_q_networks(env):
     assert w.shape[0] == 2  # twin critics, vmapped
 
 
-def test_td3_actor_is_delayed(env):
+@pytest.mark.parametrize("actor_every", [2, None])  # None: TD3's own delay, 2
+def test_td3_actor_is_delayed(env, actor_every):
     torch.manual_seed(0)
-    agent = make_agent(env, AgentConfig(algorithm="td3", actor_every=2, **SMALL))
+    agent = make_agent(env, AgentConfig(algorithm="td3", actor_every=actor_every, **SMALL))
     snapshots = [flat(agent.loss.actor_network_params)]
     for i in range(4):
         agent.update(random_batch(env, seed=i))
         snapshots.append(flat(agent.loss.actor_network_params))
     changed = [not torch.equal(a, b) for a, b in zip(snapshots, snapshots[1:])]
     assert changed == [True, False, True, False]
+
+
+@pytest.mark.parametrize("algorithm", ["sac", "ddpg"])
+def test_sac_and_ddpg_update_the_actor_every_step_by_default(algorithm):
+    assert AgentConfig(algorithm=algorithm).actor_every == 1
+    assert AgentConfig(algorithm=algorithm, actor_every=2).actor_every == 2
 
 
 def test_soft_target_update_moves_targets_by_tau(env):

@@ -18,7 +18,7 @@ agent:
   alpha: 0.2              # initial (learned) or fixed temperature
   learn_alpha: true       # target entropy -|A|
   alpha_lr: 3.0e-4
-  actor_every: 1
+  actor_every: null       # null: the algorithm's own (TD3 2, SAC and DDPG 1)
   policy_noise: 0.2
   noise_clip: 0.5
   exploration_noise: 0.1
