@@ -89,6 +89,8 @@ class AdversarialLoss(LossModule):
     def gradient_penalty(self, inputs_e, inputs_p, term_e, term_p) -> torch.Tensor:
         alpha = torch.rand(inputs_e[0].shape[0], 1, device=inputs_e[0].device)
         terminated = torch.where(alpha > 0.5, term_e, term_p)  # flags of the nearer end
+        # a mix nearer an absorbing end (indicator > 0.5) is read as absorbing too, like its
+        # flags: with normalize_obs its state is then not normalised
         mix = [(alpha * xe + (1 - alpha) * xp).detach() for xe, xp in zip(inputs_e, inputs_p)]
         if self.closed_form_gp:  # already in the discriminator's normalised coordinates
             grads = self.discriminator.score_and_input_grads(*mix, terminated)[1]
