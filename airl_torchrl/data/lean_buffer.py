@@ -45,6 +45,8 @@ from torchrl.data.replay_buffers.writers import TensorDictRoundRobinWriter
 from torchrl.envs.transforms import Compose, Transform
 
 INDEX = "index"
+
+
 class _Standing(str):
     """A refusal that no write can lift (the buffer's parts, or what a write cannot remove).
     After a write through TorchRL every other refusal is checked again."""
@@ -113,7 +115,8 @@ class LeanReplayBuffer(TensorDictReplayBuffer):
         if any(v.is_empty() for v in nested):
             return "an empty nested TensorDict"
         if type(w) is not TensorDictRoundRobinWriter or w._track_generations:
-            return _Standing(f"writer {type(w).__name__} (generations tracked: {w._track_generations})")
+            return _Standing(f"writer {type(w).__name__} "
+                             f"(generations tracked: {w._track_generations})")
         if type(self._sampler) is not RandomSampler:
             return _Standing(f"sampler {type(self._sampler).__name__}, not RandomSampler")
         if self._collate_fn is not _collate_id or self._pin_memory or self._prefetch:
