@@ -525,11 +525,14 @@ def save_policy(path, agent: OffPolicyAgent, env_id: str, env: EnvBase, **metada
                     keep_previous=False)
 
 
-def load_policy(path, env: EnvBase, device: torch.device | str = "cpu") -> nn.Module:
-    """Rebuild a saved actor for ``env``; raises if the env's shapes differ from the saved ones."""
+def load_policy(path, env: EnvBase, device: torch.device | str | None = None) -> nn.Module:
+    """Rebuild a saved actor for ``env``, on ``device`` (None: the env's, so it can act there);
+    raises if the env's shapes differ from the saved ones."""
     from airl_torchrl.envs import env_shapes
     from airl_torchrl.io import load_checkpoint
 
+    if device is None:
+        device = env.device if env.device is not None else "cpu"
     state = load_checkpoint(path, map_location=device)
     if state.get("kind") != "policy":
         raise ValueError(f"{path} is not a policy artifact (kind={state.get('kind')!r})")

@@ -110,6 +110,26 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def rng_state() -> dict:
+    """Every generator a run draws from: torch's CPU one, numpy's, Python's, and the CUDA ones
+    where CUDA is in use (a run on a GPU samples batches and noise there)."""
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
+             "random": random.getstate()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["torch_cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict) -> None:
+    """Restore :func:`rng_state`'s generators (CUDA's where both the state and a GPU have them;
+    a checkpoint from a run on more GPUs restores the ones this machine has)."""
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["random"])
+    if state.get("torch_cuda") and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["torch_cuda"][:torch.cuda.device_count()])
+
+
 Phase = Callable[[], "TensorDictBase | None"]  # None: the phase did nothing this call
 
 
@@ -252,8 +272,7 @@ class Trainer:
         state = {"agent": self.agent.state_dict_full(), "env_steps": self.env_steps,
                  "episodes": self.episodes, "eval_history": self.eval_history,
                  "pending_utd": self._pending_utd, "trainer_config": asdict(self.cfg),
-                 "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
-                         "random": random.getstate()},
+                 "rng": rng_state(),
                  **self.checkpoint_meta}
         for name, obj in self.extra_state.items():
             state[name] = obj.state_dict()
@@ -301,9 +320,7 @@ class Trainer:
         self.env_steps, self.episodes = int(state["env_steps"]), int(state["episodes"])
         self.eval_history = list(state["eval_history"])
         self._pending_utd = float(state.get("pending_utd", 0.0))
-        torch.set_rng_state(state["rng"]["torch"])
-        np.random.set_state(state["rng"]["numpy"])
-        random.setstate(state["rng"]["random"])
+        set_rng_state(state["rng"])
         self._last_buffer_dir = state.get("buffer_dir")
         if state.get("buffer_dir"):
             self.replay_buffer.empty()

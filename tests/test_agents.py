@@ -223,6 +223,21 @@ def test_policy_artifact_round_trip(env, algo, tmp_path):
     assert actor.metadata["seed"] == 3
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
+def test_a_cpu_policy_artifact_acts_on_a_gpu_env(env, tmp_path):
+    """load_policy builds the actor on the env's device (the transfer recipe evaluates the
+    imitation policy on the target env, on the run's device)."""
+    from airl_torchrl.evaluation import evaluate
+
+    agent = make_agent(env, AgentConfig(algorithm="sac", **SMALL))
+    save_policy(tmp_path / "p.pt", agent, "Pendulum-v1", env)
+    gpu_env = make_env("Pendulum-v1", seed=0, device="cuda")
+    actor = load_policy(tmp_path / "p.pt", gpu_env)
+    assert next(actor.parameters()).device.type == "cuda"
+    assert next(load_policy(tmp_path / "p.pt", gpu_env, device="cpu").parameters()).device.type == "cpu"
+    assert torch.isfinite(torch.tensor(evaluate(gpu_env, actor, 1)["return"]))
+
+
 def test_policy_artifact_rejects_env_with_other_shapes(env, tmp_path):
     agent = make_agent(env, AgentConfig(algorithm="sac", **SMALL))
     save_policy(tmp_path / "p.pt", agent, "Pendulum-v1", env)

@@ -25,6 +25,34 @@ def recipe(run_dir, *extra):
             "logger.wandb=false", "demos.n_trajectories=1", f"run_dir={run_dir}", *extra]
 
 
+def _draws(devices):
+    import random
+
+    import numpy as np
+
+    return ([torch.rand(3, device=d).cpu() for d in devices], np.random.rand(3), random.random())
+
+
+@pytest.mark.parametrize("devices", [["cpu"], pytest.param(
+    ["cpu", "cuda"], marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU"))])
+def test_a_checkpoints_rng_state_continues_every_generator(devices):
+    """A resumed run draws what the uninterrupted run would have: torch's CPU generator,
+    numpy's, Python's and, on a GPU, CUDA's (where a GPU run samples its batches)."""
+    from airl_torchrl.trainer import rng_state, seed_everything, set_rng_state
+
+    seed_everything(0)
+    _draws(devices)  # CUDA is in use once something was drawn there
+    state = rng_state()
+    assert "torch_cuda" in state or "cuda" not in devices
+    first = _draws(devices)
+    seed_everything(0)  # what a resumed run does first
+    set_rng_state(state)
+    again = _draws(devices)
+    for a, b in zip(first[0], again[0]):
+        assert torch.equal(a, b)
+    assert (first[1] == again[1]).all() and first[2] == again[2]
+
+
 def test_killed_run_resumes_without_gaps(tmp_path):
     run = tmp_path / "run"
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}

@@ -70,11 +70,15 @@ def ted(obs, terminated, truncated, episode):
         "episode": torch.tensor(episode), "step": torch.tensor([0, 1, 0, 1])}, [n])
 
 
-def test_wrap_absorbing_demonstrations_by_hand():
+@pytest.mark.parametrize("device", ["cpu", pytest.param(
+    "cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU"))])
+def test_wrap_absorbing_demonstrations_by_hand(device):
     # episode 0 terminates at its 2nd step, episode 1 is truncated at its 2nd step
     data = ted([[1.0, 2.0], [2.0, 3.0], [5.0, 6.0], [6.0, 7.0]],
                [False, True, False, False], [False, False, False, True], [0, 0, 1, 1])
-    out = wrap_absorbing_demonstrations(data, subsample=20)
+    out = wrap_absorbing_demonstrations(data.to(device), subsample=20)
+    assert out["weight"].device.type == device
+    out = out.cpu()
     assert out.shape[0] == 5  # one s_a -> s_a transition added for the one termination
     s_a = torch.tensor([0.0, 1.0])
     ep0 = out[out["episode"] == 0]

@@ -247,7 +247,8 @@ def make_gaussian_exploration(actor: TensorDictSequential, action_spec: TensorSp
     bounds. The noise is only added under ExplorationType.RANDOM (training rollouts)."""
     max_action = float(action_spec.space.high.abs().max())
     noise = AdditiveGaussianModule(spec=action_spec, sigma_init=sigma * max_action,
-                                   sigma_end=sigma * max_action, annealing_num_steps=1)
+                                   sigma_end=sigma * max_action, annealing_num_steps=1,
+                                   device=action_spec.device)  # drawn where the action is
     return TensorDictSequential(actor, noise)
 
 

@@ -116,7 +116,7 @@ def wrap_absorbing_demonstrations(data: TensorDictBase, subsample: int = 1,
     absorbing[..., -1] = 1.0
     data[obs_key] = _with_indicator(obs, 0.0)
     data["next", obs_key] = torch.where(term[:, None], absorbing, _with_indicator(next_obs, 0.0))
-    w = torch.ones(data.shape[0], 1, dtype=obs.dtype)
+    w = torch.ones(data.shape[0], 1, dtype=obs.dtype, device=obs.device)
     w[term] = 1.0 / subsample
     data["weight"] = w
     data["next", "terminated"] = torch.zeros_like(data["next", "terminated"])
