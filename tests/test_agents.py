@@ -238,6 +238,16 @@ def test_a_cpu_policy_artifact_acts_on_a_gpu_env(env, tmp_path):
     assert torch.isfinite(torch.tensor(evaluate(gpu_env, actor, 1)["return"]))
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
+@pytest.mark.parametrize("algo", ["td3", "ddpg"])
+def test_exploration_noise_is_drawn_on_the_gpu(algo):
+    gpu_env = make_env("Pendulum-v1", seed=0, device="cuda")
+    agent = make_agent(gpu_env, AgentConfig(algorithm=algo, **SMALL))
+    assert all(b.device.type == "cuda" for b in agent.policy_explore.buffers())
+    td = agent.policy_explore(gpu_env.reset())
+    assert td["action"].device.type == "cuda"
+
+
 def test_policy_artifact_rejects_env_with_other_shapes(env, tmp_path):
     agent = make_agent(env, AgentConfig(algorithm="sac", **SMALL))
     save_policy(tmp_path / "p.pt", agent, "Pendulum-v1", env)

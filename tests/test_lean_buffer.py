@@ -171,6 +171,7 @@ def test_refusals_name_the_reason():
     b = LeanReplayBuffer(storage=LazyTensorStorage(5), batch_size=2)
     assert "not initialized" in b.lean_reason()
     assert b.add(_transition(0)) == 0 and b.lean_reason() is None  # lifted by the first write
+    assert b.add(_transition(1)) == 1 and b._lean_leaves is not None  # and the plan is made
     from torchrl.data import LazyMemmapStorage, SamplerWithoutReplacement
     other = LeanReplayBuffer(storage=LazyTensorStorage(5), batch_size=2,
                              sampler=SamplerWithoutReplacement())
