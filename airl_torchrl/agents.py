@@ -25,6 +25,7 @@ from airl_torchrl.guard import check_all_finite, check_finite, norm_of, optimize
 from airl_torchrl.guard import check_losses_and_grads, raise_unapplied
 from airl_torchrl.modules.networks import (
     ObsNorm,
+    layer_widths,
     make_deterministic_actor,
     make_gaussian_exploration,
     make_qvalue,
@@ -148,6 +149,12 @@ class AgentConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if not 0 <= self.gamma < 1:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if not self.tau <= 1:  # the soft update's fraction: theta' += tau (theta - theta')
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        if not self.alpha > 0:  # SAC's temperature, learned as log alpha
+            raise ValueError(f"alpha must be positive (learn_alpha=false keeps it fixed), got {self.alpha}")
+        self.hidden = layer_widths("agent.hidden", self.hidden)
+        self.dr_hidden = layer_widths("agent.dr_hidden", self.dr_hidden)
         if self.actor_every is None:
             self.actor_every = 2 if self.algorithm == "td3" else 1
         if self.actor_every < 1:
@@ -500,11 +507,7 @@ def agent_config_from_dict(d: dict) -> AgentConfig:
     unknown = set(d) - set(known)
     if unknown:
         raise ValueError(f"unknown agent options {sorted(unknown)}; known: {sorted(known)}")
-    d = dict(d)
-    for key in ("hidden", "dr_hidden"):
-        if key in d:
-            d[key] = tuple(int(h) for h in d[key])
-    return AgentConfig(**d)
+    return AgentConfig(**d)  # its checks make hidden and dr_hidden tuples of ints
 
 
 __all__ = ["AgentConfig", "OffPolicyAgent", "OptimGroup", "make_agent", "agent_config_from_dict",

@@ -124,10 +124,39 @@ def prepare_run_dir(run_dir: str | Path, overwrite: bool, resume: bool = False) 
     return run_dir
 
 
+def seeds_of(cfg: Mapping) -> list[int]:
+    """``cfg.seeds`` as a list of ints (one integer is one seed)."""
+    seeds = cfg.get("seeds", [0])
+    seeds = [seeds] if isinstance(seeds, (int, str)) else seeds
+    try:
+        seeds = [int(s) for s in seeds]
+    except (TypeError, ValueError):
+        raise ValueError(f"seeds must be a list of integers, e.g. seeds=[0,1,2]; got {seeds!r}") from None
+    if not seeds:
+        raise ValueError("seeds must list at least one seed, e.g. seeds=[0]")
+    return seeds
+
+
+def check_device(device) -> None:
+    try:
+        kind = torch.device(device).type
+    except (RuntimeError, TypeError):
+        raise ValueError(f"env.device must be a torch device such as cpu or cuda, got {device!r}") from None
+    if kind == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"env.device={device}, but torch.cuda.is_available() is False on this "
+                         "machine (no GPU, or a CPU build of torch); use env.device=cpu")
+
+
 def validate_rl_config(cfg: Mapping) -> dict:
-    """Check the env id, agent and trainer sections before anything runs (clear errors)."""
+    """Check the env id, device, seeds, threads, agent and trainer sections before anything
+    runs (clear errors)."""
     cfg = to_dict(cfg)
     check_env_id(cfg["env"]["id"])
+    check_device(cfg["env"].get("device", "cpu"))
+    seeds_of(cfg)
+    threads = cfg.get("threads", 1)
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive integer (torch's intra-op threads), got {threads!r}")
     agent_config_from_dict(cfg["agent"])
     trainer_config(cfg["trainer"])
     return cfg
@@ -189,7 +218,7 @@ def train_seeds(cfg: Mapping, run_dir: Path, tag: str = "rl", save_policies: boo
     """Train one RL run per seed of ``cfg`` into ``run_dir/seed_<k>``; returns a result each."""
     env_id = cfg["env"]["id"]
     results = []
-    for seed in [int(s) for s in cfg["seeds"]]:
+    for seed in seeds_of(cfg):
         trainer = build_rl_run(cfg, seed, run_dir / f"seed_{seed}")
         final = trainer.fit(resume=bool(cfg.get("resume", False)))
         if save_policies:
@@ -210,7 +239,7 @@ def train_experts(cfg: Mapping) -> dict:
     demonstration set from them and write ``summary.json``. Returns the summary."""
     cfg = validate_rl_config(cfg)
     env_id = cfg["env"]["id"]
-    seeds = [int(s) for s in cfg["seeds"]]
+    seeds = seeds_of(cfg)
     n_best = int(cfg["experts"]["n_best"])
     if not seeds:
         raise ValueError("seeds must list at least one seed")

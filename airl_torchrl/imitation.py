@@ -26,6 +26,7 @@ from airl_torchrl.guard import check_finite, check_losses_and_grads, norm_of, op
 from airl_torchrl.guard import raise_unapplied
 from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
+from airl_torchrl.modules.networks import layer_widths
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss, FastSACLoss
 from airl_torchrl.optim import adam_inputs, check_guardable, guarded_adam_step
 from airl_torchrl.trainer import Trainer, make_replay_buffer
@@ -81,7 +82,7 @@ class DiscriminatorConfig:
                                              or self.max_updates < 0):
             raise ValueError(f"discriminator.max_updates must be null or a non-negative integer, "
                              f"got {self.max_updates!r}")
-        self.hidden = tuple(int(h) for h in self.hidden)
+        self.hidden = layer_widths("discriminator.hidden", self.hidden)
         if self.backward not in ("autograd", "manual"):
             raise ValueError(f"discriminator.backward must be 'autograd' or 'manual', "
                              f"got {self.backward!r}")
@@ -396,7 +397,8 @@ def train_imitation(cfg: Mapping) -> dict:
     """Run off-policy AIRL or DAC for each seed of ``cfg``; save each run's reward artifact."""
     import json
 
-    from airl_torchrl.experiment import command_line, prepare_run_dir, to_dict, validate_rl_config
+    from airl_torchrl.experiment import (command_line, prepare_run_dir, seeds_of, to_dict,
+                                         validate_rl_config)
 
     cfg = to_dict(cfg)
     validate_rl_config(cfg)  # fail early on a bad config, before the run folder is made
@@ -404,7 +406,7 @@ def train_imitation(cfg: Mapping) -> dict:
     run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
                               bool(cfg.get("resume", False)))
     results = []
-    for seed in [int(s) for s in cfg["seeds"]]:
+    for seed in seeds_of(cfg):
         trainer = build_imitation_run(cfg, seed, run_dir / f"seed_{seed}")
         final = trainer.fit(resume=bool(cfg.get("resume", False)))
         save_policy(run_dir / f"seed_{seed}" / "policy.pt", trainer.agent, cfg["env"]["id"],

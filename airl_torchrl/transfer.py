@@ -112,7 +112,8 @@ def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_
 
 def run_transfer(cfg: Mapping) -> dict:
     """Imitation stage (unless ``transfer.reward`` is given) then transfer stage, per seed."""
-    from airl_torchrl.experiment import command_line, prepare_run_dir, to_dict, validate_rl_config
+    from airl_torchrl.experiment import (command_line, prepare_run_dir, seeds_of, to_dict,
+                                         validate_rl_config)
 
     cfg = to_dict(cfg)
     validate_rl_config(cfg)  # all checks before the run folder is made and the imitation
@@ -123,7 +124,7 @@ def run_transfer(cfg: Mapping) -> dict:
                               bool(cfg.get("resume", False)))
     target = t["env_id"]
     results = []
-    for seed in [int(s) for s in cfg["seeds"]]:
+    for seed in seeds_of(cfg):
         seed_dir = run_dir / f"seed_{seed}"
         row = {"seed": seed}
         if t.get("reward"):

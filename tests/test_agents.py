@@ -196,6 +196,11 @@ def test_lr_schedule(env, sac_loss):
     (dict(lr=-1e-3), "lr must be positive"),
     (dict(gamma=1.0), "gamma"),
     (dict(actor_every=0), "actor_every"),
+    (dict(tau=2.0), r"tau must be in \(0, 1\]"),
+    (dict(alpha=0.0, learn_alpha=False), "alpha must be positive"),
+    (dict(hidden=256), r"agent.hidden must be a list of hidden-layer widths.*got 256"),
+    (dict(hidden=[16, "abc"]), r"agent.hidden must be a list.*'abc'"),
+    (dict(dr_hidden=[400, 0]), "agent.dr_hidden must be a list"),
     (dict(target_entropy="high"), "target_entropy"),
     (dict(min_alpha=0.5, alpha=0.2), "min_alpha"),
 ])

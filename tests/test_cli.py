@@ -47,6 +47,13 @@ def test_every_subcommand_has_help(command, capsys):
     (["imitate", "--config-name", "experts"], "has no 'discriminator' section"),
     (["imitate", "env.id=NoSuchEnv-v9"], "unknown env id 'NoSuchEnv-v9'"),
     (["imitate", "discriminator.method=gail"], "discriminator.method must be one of"),
+    (["imitate", "discriminator.hidden=100"], "discriminator.hidden must be a list"),
+    (["imitate", "agent.hidden=256"], "agent.hidden must be a list"),
+    (["imitate", "seeds=[]"], "seeds must list at least one seed"),
+    (["imitate", "seeds=[a]"], "seeds must be a list of integers"),
+    (["imitate", "threads=0"], "threads must be a positive integer"),
+    (["imitate", "env.device=nosuch"], "env.device must be a torch device"),
+    (["transfer", "seeds=[]"], "seeds must list at least one seed"),
     (["transfer", "+transfer.nosuch=1"], "unknown transfer options ['nosuch']"),
     (["transfer", "transfer.env_id=NoSuchEnv-v9"], "unknown env id 'NoSuchEnv-v9'"),
 ])
@@ -57,6 +64,15 @@ def test_bad_input_is_one_line_and_a_nonzero_exit(argv, says, tmp_path, capsys):
     assert err.startswith("airl-torchrl: error: ") and says in err, err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert not run.exists()  # refused before a run folder was made
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error of a machine without a GPU")
+def test_cuda_without_a_gpu_is_one_clear_error(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert console(["imitate", "env.device=cuda", f"run_dir={run}", *TINY[:1]]) == 2
+    err = capsys.readouterr().err
+    assert "env.device=cuda, but torch.cuda.is_available() is False" in err and "Traceback" not in err
+    assert not run.exists()
 
 
 def test_the_console_script_prints_no_traceback():

@@ -65,10 +65,16 @@ def test_run_writes_eval_log_metrics_and_checkpoint(tmp_path):
     (dict(warmup_steps=-5), "warmup_steps"),
     (dict(utd_ratio=0), "utd_ratio"),
     (dict(schedule="sometimes"), "schedule"),
+    (dict(buffer_size=10, batch_size=256), r"buffer_size \(10\) must be at least batch_size \(256\)"),
 ])
 def test_bad_trainer_config_is_rejected(bad, match):
     with pytest.raises(ValueError, match=match):
         TrainerConfig(**bad)
+
+
+def test_a_run_with_no_update_is_warned_of():
+    with pytest.warns(UserWarning, match="random steps only"):
+        TrainerConfig(total_steps=300, warmup_steps=1000)
 
 
 def test_truncated_checkpoint_is_detected_and_previous_is_used(tmp_path):

@@ -17,6 +17,21 @@ from airl_torchrl.transforms.absorbing import absorbing_indicator
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU}
 
 
+def layer_widths(name: str, hidden) -> tuple[int, ...]:
+    """``hidden`` (a config's list of hidden-layer widths) as a tuple of positive ints, or an
+    error that names the option ``name``."""
+    try:
+        if isinstance(hidden, (int, str)):
+            raise TypeError
+        widths = tuple(int(h) for h in hidden)
+    except (TypeError, ValueError):
+        widths = None
+    if widths is None or any(w < 1 for w in widths):
+        raise ValueError(f"{name} must be a list of hidden-layer widths (positive integers), "
+                         f"e.g. {name}=[256,256]; got {hidden!r}")
+    return widths
+
+
 def make_mlp(in_features: int | None, out_features: int, hidden: Sequence[int],
              activation: str = "relu", device: torch.device | str = "cpu") -> MLP:
     """An MLP ``in -> hidden... -> out`` with ``activation`` between layers (none after the last).
