@@ -53,6 +53,16 @@ def test_bad_config_fails_before_training(tmp_path, override, error, match):
     assert not (run / "seed_0").exists()  # nothing ran
 
 
+def test_seeds_are_a_list_of_integers():
+    from airl_torchrl.experiment import seeds_of
+
+    assert seeds_of({"seeds": 3}) == [3]  # one integer is one seed
+    assert seeds_of({"seeds": [1, "2"]}) == [1, 2]
+    for bad, match in (([], "at least one seed"), ([0.5, "x"], "list of integers"), (None, "list of integers")):
+        with pytest.raises(ValueError, match=match):
+            seeds_of({"seeds": bad})
+
+
 def test_recipe_script_runs_under_hydra(tmp_path):
     run = tmp_path / "run"
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
