@@ -126,12 +126,18 @@ def prepare_run_dir(run_dir: str | Path, overwrite: bool, resume: bool = False) 
 
 def seeds_of(cfg: Mapping) -> list[int]:
     """``cfg.seeds`` as a list of ints (one integer is one seed)."""
-    seeds = cfg.get("seeds", [0])
-    seeds = [seeds] if isinstance(seeds, (int, str)) else seeds
+    given = cfg.get("seeds", [0])
+    seeds = [given] if isinstance(given, (int, str)) else given
+
+    def integer(s):
+        if isinstance(s, bool) or (isinstance(s, float) and not s.is_integer()):
+            raise ValueError
+        return int(s)
+
     try:
-        seeds = [int(s) for s in seeds]
+        seeds = [integer(s) for s in seeds]
     except (TypeError, ValueError):
-        raise ValueError(f"seeds must be a list of integers, e.g. seeds=[0,1,2]; got {seeds!r}") from None
+        raise ValueError(f"seeds must be a list of integers, e.g. seeds=[0,1,2]; got {given!r}") from None
     if not seeds:
         raise ValueError("seeds must list at least one seed, e.g. seeds=[0]")
     return seeds
@@ -145,6 +151,12 @@ def check_device(device) -> None:
     if kind == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"env.device={device}, but torch.cuda.is_available() is False on this "
                          "machine (no GPU, or a CPU build of torch); use env.device=cpu")
+    index = torch.device(device).index
+    if kind == "cuda" and index is not None and index >= torch.cuda.device_count():
+        raise ValueError(f"env.device={device}, but this machine has {torch.cuda.device_count()} "
+                         "CUDA device(s)")
+    if kind == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"env.device={device}, but torch.backends.mps.is_available() is False")
 
 
 def validate_rl_config(cfg: Mapping) -> dict:
@@ -241,8 +253,6 @@ def train_experts(cfg: Mapping) -> dict:
     env_id = cfg["env"]["id"]
     seeds = seeds_of(cfg)
     n_best = int(cfg["experts"]["n_best"])
-    if not seeds:
-        raise ValueError("seeds must list at least one seed")
     if not 1 <= n_best <= len(seeds):
         raise ValueError(f"experts.n_best must be in [1, {len(seeds)}], got {n_best}")
     for key in ("n_trajectories", "subsample"):

@@ -90,8 +90,8 @@ class TrainerConfig:
         if self.buffer_size < self.batch_size:  # updates wait for a full batch: none would run
             raise ValueError(f"buffer_size ({self.buffer_size}) must be at least batch_size "
                              f"({self.batch_size}): no update could ever sample a batch")
-        if self.warmup_steps >= self.total_steps:
-            warnings.warn(f"trainer.warmup_steps ({self.warmup_steps}) >= trainer.total_steps "
+        if self.warmup_steps > self.total_steps:
+            warnings.warn(f"trainer.warmup_steps ({self.warmup_steps}) > trainer.total_steps "
                           f"({self.total_steps}): the run takes random steps only, no update")
         if not self.utd_ratio > 0:
             raise ValueError(f"utd_ratio must be positive, got {self.utd_ratio}")

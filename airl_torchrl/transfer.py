@@ -17,7 +17,7 @@ from typing import Mapping
 
 from airl_torchrl.agents import load_policy, save_policy
 from airl_torchrl.artifacts import expert_path
-from airl_torchrl.envs import check_env_id, make_env
+from airl_torchrl.envs import make_env
 from airl_torchrl.evaluation import evaluate
 from airl_torchrl.imitation import (
     build_imitation_run,
@@ -62,6 +62,16 @@ def imitation_stage(cfg: dict, seed: int, stage_dir: Path) -> tuple[Path, Path, 
     return stage_dir / "reward.pt", stage_dir / "policy.pt", final
 
 
+def stage_config(cfg: dict, agent: dict | None = None) -> dict:
+    """The transfer stage's config: the target env, ``agent`` (default: ``agent`` with
+    ``transfer.agent`` on top) and ``trainer`` with the non-null ``transfer.trainer`` on top."""
+    t = cfg["transfer"]
+    agent = {**cfg["agent"], **(t.get("agent") or {})} if agent is None else agent
+    return {**cfg, "env": {**cfg["env"], "id": t["env_id"]}, "agent": agent,
+            "trainer": {**cfg["trainer"],
+                        **{k: v for k, v in (t.get("trainer") or {}).items() if v is not None}}}
+
+
 def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_path=None) -> Trainer:
     from airl_torchrl.experiment import build_run_parts
 
@@ -88,10 +98,7 @@ def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_
     agent_cfg = expert_obs_norm({**cfg["agent"], **(t.get("agent") or {})},
                                 lambda: load_expert_data(cfg, source, make_env(source), absorbing),
                                 absorbing)
-    stage_cfg = {**cfg, "env": {**cfg["env"], "id": target}, "agent": agent_cfg,
-                 "trainer": {**cfg["trainer"],
-                             **{k: v for k, v in (t.get("trainer") or {}).items() if v is not None}}}
-    p = build_run_parts(stage_cfg, seed, run_dir,
+    p = build_run_parts(stage_config(cfg, agent_cfg), seed, run_dir,
                         env_transforms=lambda: [*starts, *indicator(), LearnedReward(reward, frozen=True)],
                         eval_env_transforms=indicator)  # true reward, fixed start
     agent = p.agent
@@ -117,8 +124,8 @@ def run_transfer(cfg: Mapping) -> dict:
 
     cfg = to_dict(cfg)
     validate_rl_config(cfg)  # all checks before the run folder is made and the imitation
-    check_transfer_config(cfg)  # stage spends its budget
-    check_env_id(cfg["transfer"]["env_id"])
+    check_transfer_config(cfg)  # stage spends its budget, the transfer stage's config too
+    validate_rl_config(stage_config(cfg))
     t = cfg["transfer"]
     run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
                               bool(cfg.get("resume", False)))

@@ -54,6 +54,8 @@ def test_every_subcommand_has_help(command, capsys):
     (["imitate", "threads=0"], "threads must be a positive integer"),
     (["imitate", "env.device=nosuch"], "env.device must be a torch device"),
     (["transfer", "seeds=[]"], "seeds must list at least one seed"),
+    (["transfer", "+transfer.trainer.buffer_size=100"], "buffer_size (100) must be at least"),
+    (["transfer", "+transfer.agent.tau=2"], "tau must be in (0, 1]"),
     (["transfer", "+transfer.nosuch=1"], "unknown transfer options ['nosuch']"),
     (["transfer", "transfer.env_id=NoSuchEnv-v9"], "unknown env id 'NoSuchEnv-v9'"),
 ])

@@ -57,8 +57,9 @@ def test_seeds_are_a_list_of_integers():
     from airl_torchrl.experiment import seeds_of
 
     assert seeds_of({"seeds": 3}) == [3]  # one integer is one seed
-    assert seeds_of({"seeds": [1, "2"]}) == [1, 2]
-    for bad, match in (([], "at least one seed"), ([0.5, "x"], "list of integers"), (None, "list of integers")):
+    assert seeds_of({"seeds": [1, "2", 3.0]}) == [1, 2, 3]
+    for bad, match in (([], "at least one seed"), ([0.5], "list of integers"), ([True], "list of integers"),
+                       ("0,1", r"got '0,1'"), (None, "list of integers")):
         with pytest.raises(ValueError, match=match):
             seeds_of({"seeds": bad})
 

@@ -74,7 +74,7 @@ def test_bad_trainer_config_is_rejected(bad, match):
 
 def test_a_run_with_no_update_is_warned_of():
     with pytest.warns(UserWarning, match="random steps only"):
-        TrainerConfig(total_steps=300, warmup_steps=1000)
+        TrainerConfig(total_steps=300, warmup_steps=301)
 
 
 def test_truncated_checkpoint_is_detected_and_previous_is_used(tmp_path):
