@@ -43,6 +43,9 @@ def check_transfer_config(cfg: dict) -> None:
         raise ValueError(f"unknown transfer options {sorted(unknown)}; known: {sorted(TRANSFER_KEYS)}")
     if t.get("init", "scratch") not in INITS:
         raise ValueError(f"transfer.init must be one of {INITS}, got {t.get('init')!r}")
+    for key in ("reward", "policy", "start_policy"):  # named here, not as a bare checkpoint path
+        if t.get(key) and not Path(t[key]).exists():
+            raise ValueError(f"transfer.{key}: no such file {t[key]}")
     actor = {**cfg["agent"], **(t.get("agent") or {})}.get("actor", "gaussian")
     if actor != "mcp" and (t.get("mcp_train", "all") != "all" or t.get("reset_gating", False)):
         raise ValueError("transfer.mcp_train / transfer.reset_gating need an MCP actor "

@@ -56,6 +56,8 @@ def test_every_subcommand_has_help(command, capsys):
     (["transfer", "seeds=[]"], "seeds must list at least one seed"),
     (["transfer", "+transfer.trainer.buffer_size=100"], "buffer_size (100) must be at least"),
     (["transfer", "+transfer.agent.tau=2"], "tau must be in (0, 1]"),
+    (["transfer", "transfer.reward=/no/such/reward.pt"], "transfer.reward: no such file /no/such/reward.pt"),
+    (["transfer", "transfer.policy=/no/such/policy.pt"], "transfer.policy: no such file"),
     (["transfer", "+transfer.nosuch=1"], "unknown transfer options ['nosuch']"),
     (["transfer", "transfer.env_id=NoSuchEnv-v9"], "unknown env id 'NoSuchEnv-v9'"),
 ])
@@ -141,6 +143,12 @@ def test_a_diverged_run_is_a_training_failure_not_an_input_error(monkeypatch, ca
     assert console(["imitate"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("airl-torchrl: training stopped: ") and "loss_qvalue" in err, err
+
+
+def test_evaluate_names_a_missing_policy_file(capsys):
+    assert console(["evaluate", "--env", "PointMazeLeft-v0", "--policy", "/no/such/policy.pt"]) == 2
+    err = capsys.readouterr().err
+    assert "--policy: no such file /no/such/policy.pt" in err and "Traceback" not in err
 
 
 def test_evaluate_samples_actions_with_stochastic_reproducibly(capsys):
