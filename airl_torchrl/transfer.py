@@ -43,9 +43,6 @@ def check_transfer_config(cfg: dict) -> None:
         raise ValueError(f"unknown transfer options {sorted(unknown)}; known: {sorted(TRANSFER_KEYS)}")
     if t.get("init", "scratch") not in INITS:
         raise ValueError(f"transfer.init must be one of {INITS}, got {t.get('init')!r}")
-    for key in ("reward", "policy", "start_policy"):  # named here, not as a bare checkpoint path
-        if t.get(key) and not Path(t[key]).exists():
-            raise ValueError(f"transfer.{key}: no such file {t[key]}")
     actor = {**cfg["agent"], **(t.get("agent") or {})}.get("actor", "gaussian")
     if actor != "mcp" and (t.get("mcp_train", "all") != "all" or t.get("reset_gating", False)):
         raise ValueError("transfer.mcp_train / transfer.reset_gating need an MCP actor "
@@ -129,6 +126,9 @@ def run_transfer(cfg: Mapping) -> dict:
     validate_rl_config(cfg)  # all checks before the run folder is made and the imitation
     check_transfer_config(cfg)  # stage spends its budget, the transfer stage's config too
     validate_rl_config(stage_config(cfg))
+    for key in ("reward", "policy", "start_policy"):  # named here, not as a bare checkpoint path
+        if cfg["transfer"].get(key) and not Path(cfg["transfer"][key]).exists():
+            raise ValueError(f"transfer.{key}: no such file {cfg['transfer'][key]}")
     t = cfg["transfer"]
     run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
                               bool(cfg.get("resume", False)))
