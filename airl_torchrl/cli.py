@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import sys
-from pathlib import Path
 
 CONFIG_MODULE = "airl_torchrl.configs"
 
@@ -114,10 +113,9 @@ def _evaluate(args) -> int:
 
     from airl_torchrl.agents import load_policy
     from airl_torchrl.evaluation import evaluate
-    from airl_torchrl.io import load_checkpoint
+    from airl_torchrl.io import load_checkpoint, require_file
 
-    if not Path(args.policy).exists():
-        raise ValueError(f"--policy: no such file {args.policy}")
+    require_file(args.policy, "--policy")
     absorbing = args.absorbing or bool(load_checkpoint(args.policy).get("absorbing", False))
     env = _make_env(args.env, absorbing, seed=args.seed)
     policy = load_policy(args.policy, env)

@@ -145,17 +145,17 @@ def seeds_of(cfg: Mapping) -> list[int]:
 
 def check_device(device) -> None:
     try:
-        kind = torch.device(device).type
+        dev = torch.device(device)
     except (RuntimeError, TypeError):
         raise ValueError(f"env.device must be a torch device such as cpu or cuda, got {device!r}") from None
-    if kind == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"env.device={device}, but torch.cuda.is_available() is False on this "
-                         "machine (no GPU, or a CPU build of torch); use env.device=cpu")
-    index = torch.device(device).index
-    if kind == "cuda" and index is not None and index >= torch.cuda.device_count():
-        raise ValueError(f"env.device={device}, but this machine has {torch.cuda.device_count()} "
-                         "CUDA device(s)")
-    if kind == "mps" and not torch.backends.mps.is_available():
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"env.device={device}, but torch.cuda.is_available() is False on this "
+                             "machine (no GPU, or a CPU build of torch); use env.device=cpu")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"env.device={device}, but this machine has "
+                             f"{torch.cuda.device_count()} CUDA device(s)")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
         raise ValueError(f"env.device={device}, but torch.backends.mps.is_available() is False")
 
 

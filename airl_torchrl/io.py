@@ -67,6 +67,13 @@ def save_checkpoint(path: str | os.PathLike, state: dict, keep_previous: bool = 
     atomic_write_bytes(path, _MAGIC + sha256_bytes(payload).encode() + payload, keep_previous)
 
 
+def require_file(path: str | os.PathLike, option: str) -> None:
+    """A clear error naming the config or command-line ``option`` that gave a missing file
+    (before anything runs; :func:`load_checkpoint` would name only the path)."""
+    if not Path(path).is_file():
+        raise ValueError(f"{option}: no such file {path}")
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
     """Load a checkpoint written by :func:`save_checkpoint`, verifying its checksum."""
     path = Path(path)

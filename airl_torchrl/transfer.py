@@ -27,6 +27,7 @@ from airl_torchrl.imitation import (
     load_reward_artifact,
     save_reward_artifact,
 )
+from airl_torchrl.io import require_file
 from airl_torchrl.modules.mcp import reset_gating, set_mcp_trainable
 from airl_torchrl.trainer import Trainer
 from airl_torchrl.transforms import AbsorbingState, LearnedReward, RandomStartStates
@@ -126,9 +127,9 @@ def run_transfer(cfg: Mapping) -> dict:
     validate_rl_config(cfg)  # all checks before the run folder is made and the imitation
     check_transfer_config(cfg)  # stage spends its budget, the transfer stage's config too
     validate_rl_config(stage_config(cfg))
-    for key in ("reward", "policy", "start_policy"):  # named here, not as a bare checkpoint path
-        if cfg["transfer"].get(key) and not Path(cfg["transfer"][key]).exists():
-            raise ValueError(f"transfer.{key}: no such file {cfg['transfer'][key]}")
+    for key in ("reward", "policy", "start_policy"):
+        if cfg["transfer"].get(key):
+            require_file(cfg["transfer"][key], f"transfer.{key}")
     t = cfg["transfer"]
     run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
                               bool(cfg.get("resume", False)))
