@@ -221,6 +221,74 @@ def test_bad_inputs(actor):
                          "policy": transitions(S[:1], A[:1], S2[:1], [False])}, []))
 
 
+def test_bad_batches_are_refused_with_the_key_or_shape_named(actor):
+    loss = AIRLLoss(linear_airl(), actor)
+    good = transitions(S, A, S2, [False, True])
+    missing = good.clone()
+    del missing["next", "terminated"]
+    with pytest.raises(KeyError, match="next/terminated.*set_keys\\(terminated="):
+        loss(TensorDict({"expert": good, "policy": missing}, []))
+    with pytest.raises(KeyError, match="no entry policy"):
+        loss(TensorDict({"expert": good}, []))
+    narrow = transitions(S, [[0.3], [0.9]], S2, [False, True])  # [B, 1] against 2-D actions
+    with pytest.raises(ValueError, match="action must end in 2 features"):
+        loss(TensorDict({"expert": good, "policy": narrow}, []))
+    with pytest.raises(ValueError, match="action must end in 2 features"):
+        DACLoss(DACDiscriminator(3, 2))(TensorDict({"expert": narrow, "policy": narrow}, []))
+    with pytest.raises(TypeError, match="float64"):
+        loss.reward(good.apply(lambda x: x.double() if x.is_floating_point() else x))
+    weighted = TensorDict(good.to_dict(), [])  # unbatched: TensorDict cannot check the weight
+    weighted["expert_weight"] = torch.ones(3)
+    loss.set_keys(weight="expert_weight")
+    with pytest.raises(ValueError, match="one entry per transition"):
+        loss(TensorDict({"expert": weighted, "policy": good}, []))
+
+
+def test_collector_shaped_batches_and_flat_flags_match_the_flat_batch(actor):
+    """A [2, 4] batch is the same 8 transitions as a [8] one; [B] flags and weights are the
+    same as [B, 1] ones (not broadcast to [B, B])."""
+    torch.manual_seed(1)
+    flat = {h: TensorDict({"observation": torch.randn(8, 3), "action": torch.rand(8, 2) * 2 - 1,
+                           ("next", "observation"): torch.randn(8, 3),
+                           ("next", "terminated"): torch.rand(8, 1) < 0.3}, [8])
+            for h in ("expert", "policy")}
+    flat["expert"]["weight"] = torch.rand(8, 1) + 0.5
+    for loss in (AIRLLoss(linear_airl("state_action"), actor, generator_reward="airl"),
+                 DACLoss(DACDiscriminator(3, 2))):
+        def value(batch):
+            torch.manual_seed(2)  # the penalty's draws
+            out = loss(TensorDict(batch, []))
+            return torch.stack([out["loss_discriminator"], out["loss_gradient_penalty"]])
+        want = value(flat)
+        torch.testing.assert_close(value({h: td.reshape(2, 4) for h, td in flat.items()}), want)
+        bare = {h: td.clone() for h, td in flat.items()}
+        for td in bare.values():
+            td["next", "terminated"] = td["next", "terminated"].squeeze(-1)
+        bare["expert"]["weight"] = bare["expert"]["weight"].squeeze(-1)
+        torch.testing.assert_close(value(bare), want)
+        torch.testing.assert_close(loss.reward(bare["policy"]), loss.reward(flat["policy"]))
+
+
+def test_airl_loss_clamps_inside_the_actors_own_bounds():
+    """By default the bounds are the actor's action spec (here [-2, 2]): an action of 1.9 is
+    scored as 1.9, not clamped to 1; bounds that disagree with the actor's are refused."""
+    from torchrl.data import Bounded, Unbounded
+    from airl_torchrl.modules import make_tanh_gaussian_actor
+    torch.manual_seed(0)
+    wide = make_tanh_gaussian_actor(Unbounded(shape=(3,)), Bounded(low=-2.0, high=2.0, shape=(2,)),
+                                    hidden=(8,))
+    loss = AIRLLoss(linear_airl(), wide)
+    s, a = torch.randn(2, 3), torch.tensor([[1.9, -1.5], [0.5, -1.99]])
+    want = wide.get_dist(TensorDict({"observation": s}, [2])).log_prob(a).unsqueeze(-1)
+    torch.testing.assert_close(loss.log_pi(s, a), want)
+    assert loss.action_max[0] == pytest.approx(2.0 - 4e-4)
+    with pytest.raises(ValueError, match="differ from the actor's"):
+        AIRLLoss(linear_airl(), wide, action_low=-1.0, action_high=1.0)
+    with pytest.raises(ValueError, match="both action_low and action_high"):
+        AIRLLoss(linear_airl(), wide, action_low=-2.0)
+    AIRLLoss(linear_airl(), wide, action_low=-2.0, action_high=2.0)  # agreeing bounds
+
+
 def test_normalised_discriminator_f_and_gradient_penalty_by_hand(actor):
     """normalize_obs: g and h read (s - loc) / scale, and the penalty's gradient is taken in
     those coordinates: with linear g and h, d f / d s_norm = (w_g - w_h) / scale * scale."""

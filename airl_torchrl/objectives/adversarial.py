@@ -76,10 +76,52 @@ class AdversarialLoss(LossModule):
     def log_pi(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor | float:
         return 0.0
 
+    # the keys a batch must hold (DAC's score reads no next observation)
+    uses_next_observation = True
+
+    def _entry(self, td: TensorDictBase, name: str) -> torch.Tensor | TensorDictBase:
+        key = getattr(self.tensor_keys, name)
+        value = td.get(key, None)
+        if value is None:
+            has = ", ".join(sorted("/".join(_tup(x)) for x in td.keys(True, True)))
+            raise KeyError(f"{type(self).__name__}: the batch has no entry {'/'.join(_tup(key))} "
+                           f"(the {name} key; rename it with set_keys({name}=...)); it has: {has}")
+        return value
+
     def _unpack(self, td: TensorDictBase):
         k = self.tensor_keys
-        obs, act, nobs = td.get(k.observation), td.get(k.action), td.get(k.next_observation)
-        return self.discriminator.inputs(obs, act, nobs), td.get(k.terminated)
+        obs, act = self._entry(td, "observation"), self._entry(td, "action")
+        nobs = (self._entry(td, "next_observation") if self.uses_next_observation
+                else td.get(k.next_observation, None))
+        terminated = self._entry(td, "terminated")
+        self._check_inputs(obs, act, nobs, terminated)
+        # [B] flags as [B, 1]: a bare [B] would broadcast against the [B, 1] scores
+        terminated = terminated.reshape(*obs.shape[:-1], 1)
+        return self.discriminator.inputs(obs, act, nobs), terminated
+
+    def _check_inputs(self, obs, act, nobs, terminated) -> None:
+        """Clear errors for what would otherwise fail deep in a matrix product, or broadcast
+        silently (a [B, 1] action against a 2-D action space, a [B] weight against [B, 1])."""
+        name, disc = type(self).__name__, self.discriminator
+        for what, x, dim in (("observation", obs, getattr(disc, "obs_dim", None)),
+                             ("action", act, getattr(disc, "act_dim", None)),
+                             ("next_observation", nobs, getattr(disc, "obs_dim", None))):
+            if x is None:
+                continue
+            if x.dim() == 0 or (dim is not None and x.shape[-1] != dim):
+                raise ValueError(f"{name}: {what} must end in {dim} features (the "
+                                 f"discriminator's), got shape {tuple(x.shape)}")
+            if x.shape[:-1] != obs.shape[:-1]:
+                raise ValueError(f"{name}: {what} has batch shape {tuple(x.shape[:-1])}, the "
+                                 f"observation {tuple(obs.shape[:-1])}")
+        dtype = next(disc.parameters()).dtype
+        if obs.dtype != dtype or act.dtype != dtype:
+            raise TypeError(f"{name}: observations and actions must be {dtype} like the "
+                            f"discriminator, got {obs.dtype} and {act.dtype} (cast the data, "
+                            f"e.g. td.float())")
+        if terminated.shape not in (obs.shape[:-1], obs.shape[:-1] + (1,)):
+            raise ValueError(f"{name}: terminated must have shape {tuple(obs.shape[:-1]) + (1,)}"
+                             f", got {tuple(terminated.shape)}")
 
     def logits(self, td: TensorDictBase) -> torch.Tensor:
         """logit D for a batch of transitions."""
@@ -113,24 +155,38 @@ class AdversarialLoss(LossModule):
     def _halves(self, tensordict: TensorDictBase):
         """(expert batch, its inputs and flags, the policy's inputs and flags, both halves'
         inputs concatenated: one discriminator and one log pi pass for the two)."""
-        k = self.tensor_keys
-        expert, policy = tensordict.get(k.expert), tensordict.get(k.policy)
-        if expert.batch_size != policy.batch_size:
+        expert, policy = self._entry(tensordict, "expert"), self._entry(tensordict, "policy")
+        halves = []
+        for half in (expert, policy):
+            inputs, terminated = self._unpack(half)
+            # one row per transition: a collector's [envs, time] batch is flattened
+            rows = [x.reshape(-1, x.shape[-1]) for x in inputs]
+            halves.append((rows, terminated.reshape(-1, 1)))
+        (inputs_e, term_e), (inputs_p, term_p) = halves
+        if inputs_e[0].shape[0] != inputs_p[0].shape[0]:
             raise ValueError(f"expert and policy batches must have the same size, got "
                              f"{tuple(expert.batch_size)} and {tuple(policy.batch_size)}")
-        (inputs_e, term_e), (inputs_p, term_p) = self._unpack(expert), self._unpack(policy)
         both = [torch.cat([xe, xp]) for xe, xp in zip(inputs_e, inputs_p)]
         return expert, inputs_e, term_e, inputs_p, term_p, both
 
+    def _expert_weight(self, expert: TensorDictBase, rows: int) -> torch.Tensor | None:
+        """The expert's per-transition weight as a [rows, 1] column (None: unweighted)."""
+        w = expert.get(self.tensor_keys.weight, None)
+        if w is None:
+            return None
+        if w.numel() != rows:
+            raise ValueError(f"{type(self).__name__}: the expert's weight must have one entry "
+                             f"per transition ({rows}), got shape {tuple(w.shape)}")
+        return w.reshape(rows, 1)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        k = self.tensor_keys
         expert, inputs_e, term_e, inputs_p, term_p, both = self._halves(tensordict)
         logit = (self.discriminator.score(*both, torch.cat([term_e, term_p]))
                  - self.log_pi(both[0], both[1]))
         logit_e, logit_p = logit.split([inputs_e[0].shape[0], inputs_p[0].shape[0]])
         bce_e = F.binary_cross_entropy_with_logits(logit_e, torch.ones_like(logit_e), reduction="none")
         bce_p = F.binary_cross_entropy_with_logits(logit_p, torch.zeros_like(logit_p), reduction="none")
-        w = expert.get(k.weight, None)
+        w = self._expert_weight(expert, logit_e.shape[0])
         loss = (bce_e * w).mean() + bce_p.mean() if w is not None else bce_e.mean() + bce_p.mean()
         gp = (self.gradient_penalty(inputs_e, inputs_p, term_e, term_p) if self.gp_weight > 0
               else torch.zeros((), device=logit_e.device))
@@ -164,7 +220,6 @@ class AdversarialLoss(LossModule):
         if not getattr(self.discriminator, "closed_form_input_grads", False):
             raise ValueError("forward_backward writes out the gradients of Tanh or ReLU MLPs; "
                              f"{type(self.discriminator).__name__} has other layers")
-        k = self.tensor_keys
         expert, inputs_e, term_e, inputs_p, term_p, both = self._halves(tensordict)
         n = inputs_e[0].shape[0]
         log_pi = self.log_pi(both[0], both[1])
@@ -176,7 +231,7 @@ class AdversarialLoss(LossModule):
         score, grads, backward = self._score_parts(both, torch.cat([term_e, term_p]), mix, term_mix)
         logit = score - log_pi
         logit_e, logit_p = logit.split([n, n])
-        w = expert.get(k.weight, None)
+        w = self._expert_weight(expert, n)
         bce_e = F.binary_cross_entropy_with_logits(logit_e, torch.ones_like(logit_e), reduction="none")
         bce_p = F.binary_cross_entropy_with_logits(logit_p, torch.zeros_like(logit_p), reduction="none")
         d_logit_e = torch.sigmoid(logit_e) - 1

@@ -32,10 +32,37 @@ IMPLEMENTATIONS = {1: ("state_action", "airl"), 2: ("state", "airl"),
                    3: ("state_action", "reward_net"), 4: ("state", "reward_net")}
 
 
+def _action_bounds(actor, low, high) -> tuple[torch.Tensor, torch.Tensor]:
+    """The bounds actions are clamped inside: the actor's action spec by default; given ones
+    must agree with it (a tanh policy scores actions on its own bounds)."""
+    spec = getattr(actor, "spec", None)
+    if spec is not None and "action" in getattr(spec, "keys", lambda: ())():
+        spec = spec["action"]
+    space = getattr(spec, "space", None)
+    spec_bounds = (None if getattr(space, "low", None) is None
+                   else (space.low.float().cpu(), space.high.float().cpu()))
+    if low is None and high is None:
+        if spec_bounds is None:
+            raise ValueError("AIRLLoss: the actor has no bounded action spec; pass action_low "
+                             "and action_high")
+        return spec_bounds
+    if low is None or high is None:
+        raise ValueError("AIRLLoss: pass both action_low and action_high, or neither (the "
+                         "actor's action spec)")
+    low, high = (torch.as_tensor(b, dtype=torch.float32).cpu() for b in (low, high))
+    if spec_bounds is not None and not (
+            torch.allclose(torch.broadcast_to(low, spec_bounds[0].shape), spec_bounds[0])
+            and torch.allclose(torch.broadcast_to(high, spec_bounds[1].shape), spec_bounds[1])):
+        raise ValueError(f"AIRLLoss: action bounds [{low.tolist()}, {high.tolist()}] differ from "
+                         f"the actor's [{spec_bounds[0].tolist()}, {spec_bounds[1].tolist()}]")
+    return low, high
+
+
 class AIRLLoss(AdversarialLoss):
     def __init__(self, discriminator: AIRLDiscriminator, actor: ProbabilisticActor, *,
                  generator_reward: str = "reward_net", gp_weight: float = 10.0,
-                 action_low: torch.Tensor | float = -1.0, action_high: torch.Tensor | float = 1.0,
+                 action_low: torch.Tensor | float | None = None,
+                 action_high: torch.Tensor | float | None = None,
                  action_clamp_eps: float = 1e-4,
                  policy_log_prob: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
                  closed_form_gp: bool = True):
@@ -47,7 +74,7 @@ class AIRLLoss(AdversarialLoss):
         # the generator is trained elsewhere (SACLoss); it is only read here
         self.__dict__["actor"] = actor
         self.__dict__["policy_log_prob"] = policy_log_prob  # (obs, act) -> log pi, shape batch
-        low, high = torch.as_tensor(action_low, dtype=torch.float32), torch.as_tensor(action_high, dtype=torch.float32)
+        low, high = _action_bounds(actor, action_low, action_high)
         margin = action_clamp_eps * (high - low)
         self.register_buffer("action_min", low + margin)
         self.register_buffer("action_max", high - margin)

@@ -15,6 +15,8 @@ from airl_torchrl.objectives.adversarial import AdversarialLoss
 
 
 class DACLoss(AdversarialLoss):
+    uses_next_observation = False  # D(s, a)
+
     def __init__(self, discriminator: DACDiscriminator, *, gp_weight: float = 10.0,
                  closed_form_gp: bool = True):
         super().__init__(discriminator, gp_weight=gp_weight, closed_form_gp=closed_form_gp)
