@@ -85,6 +85,26 @@ def test_auxiliary_losses_match_eq_4_17_and_4_18(env, v_hat_target):
     assert out["loss_v_hat"].item() == pytest.approx(lv / 2, rel=1e-5)
 
 
+def test_renamed_batch_keys_give_the_same_losses_and_augmentation(env):
+    """set_keys renames what is read from the batch; the auxiliary networks keep reading their
+    own keys. A missing entry is named."""
+    c = linear_critic(env, "advantage")
+    want, want_aug = c(batch()), c.augment(batch())
+    b = batch()
+    renamed = TensorDict({"obs": b["observation"], "act": b["action"],
+                          ("next", "obs"): b["next", "observation"], ("next", "r"): b["next", "reward"],
+                          ("next", "term"): b["next", "terminated"]}, [2])
+    c.set_keys(observation="obs", action="act", next_observation=("next", "obs"),
+               reward=("next", "r"), terminated=("next", "term"))
+    out = c(renamed)
+    for k in ("loss_r_hat", "loss_q_hat", "loss_v_hat", "control_variate"):
+        torch.testing.assert_close(out[k], want[k])
+    torch.testing.assert_close(c.augment(renamed)["next", "r"], want_aug["next", "reward"])
+    del renamed["next", "term"]
+    with pytest.raises(KeyError, match="next/term .*terminated key"):
+        c(renamed)
+
+
 def test_r_hat_regression_drives_its_loss_down(env):
     torch.manual_seed(0)
     c = DoublyRobustCritic(env.observation_spec["observation"], env.action_spec_unbatched,

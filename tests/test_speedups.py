@@ -377,6 +377,43 @@ def test_fast_sac_loss_refuses_networks_it_cannot_read():
         FastSACLoss(actor, qvalue, activation="relu", action_spec=act)
 
 
+def test_fast_sac_loss_reads_batches_as_sacloss_does():
+    """FastSACLoss as a drop-in for SACLoss: a collector's [2, 8] batch gives the flat batch's
+    losses (forward and forward_backward), obs_key is the actor's own, a missing entry is
+    named, and an MCP actor is refused in one line."""
+    from tensordict import TensorDict
+
+    from airl_torchrl.modules import make_mcp_actor
+    from airl_torchrl.modules.networks import make_qvalue, make_tanh_gaussian_actor
+    from airl_torchrl.objectives.sac_fast import FastSACLoss
+
+    agent, batches = _agent_and_batch(sac_loss="fast")
+    loss, flat = agent.loss, _with_terminal_steps(batches)[0]
+    keys = ("loss_actor", "loss_qvalue", "loss_alpha", "entropy")
+
+    def losses(call, batch):
+        torch.manual_seed(5)
+        out = call(batch.clone())
+        return torch.stack([out[k] for k in keys])
+
+    for call in (loss, loss.forward_backward):
+        torch.testing.assert_close(losses(call, flat.reshape(2, -1)), losses(call, flat))
+    one = losses(loss, flat[0])  # one unbatched transition is a batch of one
+    torch.testing.assert_close(one, losses(loss, flat[:1]))
+    missing = flat.clone()
+    del missing["next", "terminated"]
+    with pytest.raises(KeyError, match="next/terminated"):
+        loss(missing)
+    env = make_env("Pendulum-v1")
+    obs, act = env.observation_spec["observation"], env.action_spec_unbatched
+    q = make_qvalue(obs, act, hidden=(8,), obs_key="obs")
+    assert FastSACLoss(make_tanh_gaussian_actor(obs, act, hidden=(8,), obs_key="obs"), q,
+                       action_spec=act).obs_key == "obs"
+    mcp = make_mcp_actor(obs, act, num_primitives=2, trunk=(8,), gating=(8,))
+    with pytest.raises(ValueError, match="needs the MLP actor"):
+        FastSACLoss(mcp, make_qvalue(obs, act, hidden=(8,)), action_spec=act)
+
+
 def test_mcp_actor_keeps_torchrl_sacloss():
     from torchrl.objectives import SACLoss
 

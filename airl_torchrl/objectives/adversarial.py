@@ -29,6 +29,8 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import LossModule
 
+from airl_torchrl.objectives._batch import key_entry
+
 
 def _tup(key: NestedKey) -> tuple:
     return key if isinstance(key, tuple) else (key,)
@@ -80,13 +82,7 @@ class AdversarialLoss(LossModule):
     uses_next_observation = True
 
     def _entry(self, td: TensorDictBase, name: str) -> torch.Tensor | TensorDictBase:
-        key = getattr(self.tensor_keys, name)
-        value = td.get(key, None)
-        if value is None:
-            has = ", ".join(sorted("/".join(_tup(x)) for x in td.keys(True, True)))
-            raise KeyError(f"{type(self).__name__}: the batch has no entry {'/'.join(_tup(key))} "
-                           f"(the {name} key; rename it with set_keys({name}=...)); it has: {has}")
-        return value
+        return key_entry(self, td, name)
 
     def _unpack(self, td: TensorDictBase):
         k = self.tensor_keys

@@ -30,11 +30,13 @@ from typing import Callable, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
 from torchrl.objectives import LossModule
 
 from airl_torchrl.modules.networks import make_qvalue, make_state_value
+from airl_torchrl.objectives._batch import key_entry, one_row_per_transition
 from airl_torchrl.objectives.targets import ForeachSoftUpdate
 
 VARIANTS = ("advantage", "q_only")
@@ -52,6 +54,9 @@ class DoublyRobustCritic(LossModule):
 
     default_keys = _AcceptedKeys
     out_keys = ["loss_r_hat", "loss_q_hat", "loss_v_hat", "control_variate"]
+    r_hat_network: TensorDictModule
+    q_hat_network: TensorDictModule
+    v_hat_network: TensorDictModule
     r_hat_network_params: TensorDictParams
     q_hat_network_params: TensorDictParams
     v_hat_network_params: TensorDictParams
@@ -85,11 +90,12 @@ class DoublyRobustCritic(LossModule):
         return [k.observation, k.action, k.reward, k.next_observation, k.terminated]
 
     def _net(self, name: str, obs, act=None, target: bool = False) -> torch.Tensor:
-        k = self.tensor_keys
-        td = TensorDict({k.observation: obs} if act is None else {k.observation: obs, k.action: act},
+        # the auxiliary networks are this loss' own: they read their own keys, whatever the
+        # batch's are called (set_keys)
+        module = getattr(self, f"{name}_network")
+        td = TensorDict(dict(zip(module.in_keys, (obs,) if act is None else (obs, act))),
                         obs.shape[:-1])
         params = getattr(self, f"{'target_' if target else ''}{name}_network_params")
-        module = getattr(self, f"{name}_network")
         with params.to_module(module):
             return module(td).get(name)
 
@@ -102,10 +108,10 @@ class DoublyRobustCritic(LossModule):
         return q_hat - self._net("v_hat", obs, target=True)
 
     def forward(self, batch: TensorDictBase) -> TensorDictBase:
-        k = self.tensor_keys
-        obs, act, nobs = batch.get(k.observation), batch.get(k.action), batch.get(k.next_observation)
-        not_done = 1.0 - batch.get(k.terminated).to(obs.dtype)
-        r = batch.get(k.reward)
+        batch = one_row_per_transition(batch)
+        obs, act, nobs, r, terminated = (key_entry(self, batch, name) for name in (
+            "observation", "action", "next_observation", "reward", "terminated"))
+        r, not_done = r.reshape(-1, 1), 1.0 - terminated.reshape(-1, 1).to(obs.dtype)
         with torch.no_grad():
             next_act, act_pi = self.target_policy(nobs), self.target_policy(obs)
             y_q = self._net("r_hat", obs, act, True) + self.gamma * not_done * self._net("q_hat", nobs, next_act, True)
@@ -123,7 +129,8 @@ class DoublyRobustCritic(LossModule):
     def augment(self, batch: TensorDictBase) -> TensorDictBase:
         """A copy of ``batch`` whose reward is r + C (the batch itself is not modified)."""
         k = self.tensor_keys
-        c = self.control_variate(batch.get(k.observation), batch.get(k.action))
+        c = self.control_variate(key_entry(self, batch, "observation"), key_entry(self, batch, "action"))
+        c = c.reshape(key_entry(self, batch, "reward").shape)  # [B] rewards stay [B]
         out = batch.copy()
         out.set("next", out.get("next").copy())
         out.set(k.reward, batch.get(k.reward) + c)

@@ -37,8 +37,11 @@ from torchrl.objectives import SACLoss, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
 from airl_torchrl.modules.networks import accumulate_grad, find_obs_norm, normalize_obs
+from airl_torchrl.objectives._batch import batch_entry, key_entry, one_row_per_transition
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+_NEEDS_MLPS = ("it needs the MLP actor of make_tanh_gaussian_actor and MLP critics on [s, a] "
+               "(use SACLoss for other networks)")
 _ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh, "elu": F.elu, "leaky_relu": F.leaky_relu}
 
 
@@ -154,7 +157,7 @@ class FastSACLoss(SACLoss):
     log pi of the tanh-squashed Gaussian includes the tanh (and bounds) correction.
     """
 
-    def __init__(self, *args, activation: str = "relu", obs_key: str = "observation",
+    def __init__(self, *args, activation: str = "relu", obs_key: str | None = None,
                  scale_mapping_bias: float = 1.0, scale_lb: float = 1e-4, **kwargs):
         super().__init__(*args, **kwargs)
         if activation not in _ACTIVATIONS:
@@ -163,7 +166,8 @@ class FastSACLoss(SACLoss):
             raise ValueError("FastSACLoss supports reduction='mean' only")
         self._act = _ACTIVATIONS[activation]
         self._act_grad = _ACTIVATION_GRADS.get(activation)  # None: forward_backward unavailable
-        self.obs_key = obs_key
+        # the observation the actor reads (its module's first in_key) unless given
+        self.obs_key = obs_key if obs_key is not None else self.actor_network.in_keys[0]
         # biased_softplus(bias, min_val=0.01) followed by clamp_min(scale_lb)
         self._sp_min = 0.01
         self._sp_shift = float(math.log(math.expm1(scale_mapping_bias - self._sp_min)))
@@ -177,7 +181,11 @@ class FastSACLoss(SACLoss):
         self._actor_norm, self._critic_norm = (None if n is None else n.absorbing for n in norms)
         with torch.random.fork_rng(devices=[]):  # the check leaves the run's RNG stream alone
             torch.manual_seed(0)
-            self._check_matches_modules(action_spec, self.tensor_keys.action)
+            try:
+                self._check_matches_modules(action_spec, self.tensor_keys.action)
+            except (RuntimeError, KeyError, IndexError) as e:  # networks read another way
+                raise ValueError(f"FastSACLoss: {_NEEDS_MLPS} ({type(e).__name__}: "
+                                 f"{str(e).splitlines()[0]})") from e
 
     def _action_spec_of_actor(self):
         spec = getattr(self.actor_network, "spec", None)
@@ -271,9 +279,8 @@ class FastSACLoss(SACLoss):
         for name, a, b in (("action", mine_a, ref_a), ("log-probability", mine_lp, ref_lp),
                            ("Q-value", mine_q, ref_q)):
             if a.shape != b.shape or not torch.allclose(a, b, atol=1e-4, rtol=1e-4):
-                raise ValueError(f"FastSACLoss: its {name} differs from the TorchRL module's; it "
-                                 "needs the MLP actor of make_tanh_gaussian_actor and MLP critics "
-                                 "on [s, a] (use SACLoss for other networks)")
+                raise ValueError(f"FastSACLoss: its {name} differs from the TorchRL module's; "
+                                 f"{_NEEDS_MLPS}")
 
     # ------------------------------------------------------------------ hand-derived gradients
     def forward_backward(self, tensordict: TensorDictBase, keys=("loss_actor", "loss_qvalue",
@@ -297,12 +304,7 @@ class FastSACLoss(SACLoss):
                              f"the l2 critic loss; this loss has loss_function="
                              f"{self.loss_function!r} and {self._act.__name__}: use forward() "
                              "and autograd")
-        obs = tensordict.get(self.obs_key)
-        action = tensordict.get(self.tensor_keys.action)
-        nxt = tensordict.get("next")
-        next_obs = nxt.get(self.obs_key)
-        reward = nxt.get(self.tensor_keys.reward).squeeze(-1)
-        terminated = nxt.get(self.tensor_keys.terminated).squeeze(-1)
+        obs, action, next_obs, reward, terminated = self._read(tensordict)
         n, n_act = obs.shape[0], action.shape[-1]
         alpha, gamma = self._alpha, self.value_estimator.gamma
         act, act_grad = self._act, self._act_grad
@@ -369,19 +371,27 @@ class FastSACLoss(SACLoss):
                            "entropy": -lp.mean()}, [])
 
     # ------------------------------------------------------------------ the update's losses
+    def _read(self, tensordict: TensorDictBase) -> tuple[Tensor, ...]:
+        """(s, a, s', r, terminated) of a batch, one row per transition (r and terminated
+        [B]); a missing entry is named."""
+        td = one_row_per_transition(tensordict)
+        next_key = ("next", self.obs_key) if isinstance(self.obs_key, str) else ("next", *self.obs_key)
+        obs = batch_entry(self, td, self.obs_key, "the observation, obs_key")
+        next_obs = batch_entry(self, td, next_key, "the next observation, obs_key under next")
+        action = key_entry(self, td, "action")
+        reward, terminated = (key_entry(self, td, name, under_next=True)
+                              for name in ("reward", "terminated"))
+        return obs, action, next_obs, reward.reshape(-1), terminated.reshape(-1)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs = tensordict.get(self.obs_key)
-        action = tensordict.get(self.tensor_keys.action)
-        nxt = tensordict.get("next")
-        reward = nxt.get(self.tensor_keys.reward).squeeze(-1)
-        terminated = nxt.get(self.tensor_keys.terminated).squeeze(-1)
+        obs, action, next_obs, reward, terminated = self._read(tensordict)
         alpha = self._alpha
         gamma = self.value_estimator.gamma
         actor = self.actor_net()
         critics = _layers(self.qvalue_network_params, self._critic_norm)
         with torch.no_grad():  # same draw order as SACLoss: next state first, then the state
-            next_action, next_log_prob = self.policy(nxt.get(self.obs_key), net=actor)
-            next_q = self.q_values(nxt.get(self.obs_key), next_action,
+            next_action, next_log_prob = self.policy(next_obs, net=actor)
+            next_q = self.q_values(next_obs, next_action,
                                    self.target_qvalue_network_params)
             next_v = (next_q - alpha * next_log_prob).min(0)[0]
             y = reward + gamma * (~terminated).to(next_v.dtype) * next_v
