@@ -144,6 +144,25 @@ def test_user_ted_without_required_keys(maze_demos):
         from_ted(data.exclude(("next", "terminated")), "PointMazeLeft-v0")
 
 
+def test_user_ted_of_other_dtypes_or_shapes_is_refused_with_the_fix(maze_demos):
+    """numpy's float64, bare [N] flags or rewards, or s' shaped unlike s fail in from_ted (and
+    so in save_demonstrations), not later in a loss."""
+    data, _ = maze_demos
+    from_ted(data, "PointMazeLeft-v0")  # the layout itself passes
+    n = data.shape[0]
+    cases = [("observation", data["observation"].double(), "float32, got torch.float64"),
+             (("next", "reward"), data["next", "reward"].reshape(n), r"shape \[\d+, 1\]"),
+             (("next", "terminated"), data["next", "terminated"].float(), "bool"),
+             (("next", "done"), data["next", "done"].reshape(n), r"\.reshape"),
+             (("next", "observation"), data["next", "observation"][:, :2], "the observation")]
+    for key, value, match in cases:
+        bad = data.clone()
+        del bad[key]
+        bad[key] = value
+        with pytest.raises(DemonstrationError, match=match):
+            from_ted(bad, "PointMazeLeft-v0")
+
+
 def test_subsampling_keeps_the_terminal_transition():
     env = make_env("InvertedPendulum-v5", seed=0)
     torch.manual_seed(0)

@@ -99,13 +99,29 @@ class Demonstrations:
 
 
 def validate_ted(data: TensorDictBase, source: str = "demonstrations") -> None:
-    """Check the TED keys are present, 1-D batch, and every float entry is finite."""
+    """Check the TED keys are present, 1-D batch, of the layout's dtypes and shapes (float32
+    observations, actions and rewards; bool flags; rewards and flags [N, 1]; s' shaped as s),
+    and every float entry is finite."""
     missing = [k for k in TED_KEYS if k not in data.keys(include_nested=True)]
     if missing:
         raise DemonstrationError(f"{source} lacks TED keys {missing}")
     if data.batch_dims != 1 or data.shape[0] == 0:
         raise DemonstrationError(f"{source} must be a non-empty flat batch of transitions, "
                                  f"got batch shape {tuple(data.shape)}")
+    n = data.shape[0]
+    for key in TED_KEYS:
+        v, flag = data.get(key), key[-1] in ("done", "terminated", "truncated")
+        want = torch.bool if flag else torch.float32
+        if v.dtype != want:
+            raise DemonstrationError(f"{source}: {key!r} must be {want}, got {v.dtype} (cast it, "
+                                     f"e.g. .{'bool' if flag else 'float'}())")
+        if (flag or key == ("next", "reward")) and tuple(v.shape) != (n, 1):
+            raise DemonstrationError(f"{source}: {key!r} must have shape [{n}, 1] (TorchRL's "
+                                     f"trailing 1), got {list(v.shape)} (.reshape({n}, 1))")
+    if data.get(("next", "observation")).shape != data.get("observation").shape:
+        raise DemonstrationError(f"{source}: ('next', 'observation') has shape "
+                                 f"{list(data.get(('next', 'observation')).shape)}, the "
+                                 f"observation {list(data.get('observation').shape)}")
     for key in data.keys(include_nested=True, leaves_only=True):
         v = data.get(key)
         if v.is_floating_point() and not torch.isfinite(v).all():
