@@ -131,6 +131,22 @@ def test_learned_reward_env_transform_keeps_env_reward():
     torch.testing.assert_close(td["next", "episode_reward"][-1], td["next", "reward"].sum(0), rtol=1e-5, atol=1e-5)
 
 
+def test_learned_reward_env_transform_under_its_own_key():
+    """out_key=("next", "r_learned"): the env's reward stays, the learned one is added, and
+    the specs declare it (check_env_specs)."""
+    reward_module = torch.nn.Linear(3, 1)
+    lr = LearnedReward(lambda td: reward_module(td["observation"]), out_key=("next", "r_learned"),
+                       keep_env_reward=False)
+    env = make_env("PointMazeLeft-v0", seed=0, transforms=[lr])
+    check_env_specs(env)
+    td = env.rollout(10)
+    with torch.no_grad():
+        torch.testing.assert_close(td["next", "r_learned"], reward_module(td["observation"]))
+    goal = torch.tensor([0.3, 0.5, 0.0])
+    expected = -(td["observation"] - goal).norm(dim=-1, keepdim=True) - 1e-3 * td["action"].pow(2).sum(-1, keepdim=True)
+    torch.testing.assert_close(td["next", "reward"], expected, rtol=1e-5, atol=1e-5)
+
+
 def test_frozen_module_and_bad_reward_shape():
     m = torch.nn.Linear(3, 1)
     LearnedReward(lambda td: m(td["observation"]), frozen=True)

@@ -61,22 +61,32 @@ class LearnedReward(Transform):
         transition = tensordict.exclude("next").copy()
         transition.set("next", next_tensordict)
         r = self._reward(transition)
-        key = self.out_key[-1] if isinstance(self.out_key, tuple) else self.out_key
+        key = self._env_key()
         if self.keep_env_reward:
             next_tensordict.set(ENV_REWARD_KEY, next_tensordict.get("reward").clone())
         next_tensordict.set(key, r.to(next_tensordict.get("reward").dtype))
         return next_tensordict
 
+    def _env_key(self) -> str:
+        """The step's key the learned reward goes to (under ``"next"``)."""
+        return self.out_key[-1] if isinstance(self.out_key, tuple) else self.out_key
+
+    def _added_keys(self) -> list[str]:
+        """Keys env mode adds beside the env's reward: its copy, and a learned reward written
+        under another name than ``reward`` (which is then left as the env's)."""
+        return ([ENV_REWARD_KEY] if self.keep_env_reward else []) + (
+            [self._env_key()] if self._env_key() != "reward" else [])
+
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        if self.keep_env_reward:
-            observation_spec[ENV_REWARD_KEY] = Unbounded(shape=(*observation_spec.shape, 1),
-                                                         device=observation_spec.device)
+        for key in self._added_keys():
+            observation_spec[key] = Unbounded(shape=(*observation_spec.shape, 1),
+                                              device=observation_spec.device)
         return observation_spec
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        if self.keep_env_reward:
-            tensordict_reset.set(ENV_REWARD_KEY, torch.zeros(*tensordict_reset.batch_size, 1,
-                                                             device=tensordict_reset.device))
+        for key in self._added_keys():
+            tensordict_reset.set(key, torch.zeros(*tensordict_reset.batch_size, 1,
+                                                  device=tensordict_reset.device))
         return tensordict_reset
 
 
