@@ -139,9 +139,12 @@ def test_non_finite_demonstrations_are_rejected(maze_demos, tmp_path, bad):
 
 
 def test_user_ted_without_required_keys(maze_demos):
+    from airl_torchrl.data import TED_KEYS
+
     data, _ = maze_demos
-    with pytest.raises(DemonstrationError, match="lacks TED keys"):
-        from_ted(data.exclude(("next", "terminated")), "PointMazeLeft-v0")
+    for key in TED_KEYS:  # each of the seven is required
+        with pytest.raises(DemonstrationError, match="lacks TED keys"):
+            from_ted(data.exclude(key), "PointMazeLeft-v0")
 
 
 def test_user_ted_of_other_dtypes_or_shapes_is_refused_with_the_fix(maze_demos):

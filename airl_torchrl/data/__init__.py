@@ -1,5 +1,7 @@
 """Demonstration datasets (TED layout) and their loaders."""
 from airl_torchrl.data.demonstrations import (  # noqa: F401
+    FORMAT_VERSION,
+    TED_KEYS,
     DemonstrationError,
     Demonstrations,
     collect_demonstrations,
