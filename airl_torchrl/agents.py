@@ -503,11 +503,9 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
 
 
 def agent_config_from_dict(d: dict) -> AgentConfig:
-    known = AgentConfig.__dataclass_fields__
-    unknown = set(d) - set(known)
-    if unknown:
-        raise ValueError(f"unknown agent options {sorted(unknown)}; known: {sorted(known)}")
-    return AgentConfig(**d)  # its checks make hidden and dr_hidden tuples of ints
+    from airl_torchrl.config_check import config_from_dict
+
+    return config_from_dict(AgentConfig, d, "agent")  # its checks make hidden, dr_hidden tuples
 
 
 __all__ = ["AgentConfig", "OffPolicyAgent", "OptimGroup", "make_agent", "agent_config_from_dict",

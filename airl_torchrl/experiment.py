@@ -23,6 +23,7 @@ from airl_torchrl.agents import (
     make_agent,
     save_policy,
 )
+from airl_torchrl.config_check import config_from_dict, flag
 from airl_torchrl.data import collect_demonstrations, save_demonstrations
 from torchrl.envs import EnvBase
 
@@ -66,11 +67,7 @@ RUN_MARKERS = ("summary.json", "checkpoint.pt", "eval.csv", "metadata.json")
 
 
 def trainer_config(d: Mapping) -> TrainerConfig:
-    known = TrainerConfig.__dataclass_fields__
-    unknown = set(d) - set(known)
-    if unknown:
-        raise ValueError(f"unknown trainer options {sorted(unknown)}; known: {sorted(known)}")
-    return TrainerConfig(**d)
+    return config_from_dict(TrainerConfig, d, "trainer")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -166,6 +163,9 @@ def validate_rl_config(cfg: Mapping) -> dict:
     check_env_id(cfg["env"]["id"])
     check_device(cfg["env"].get("device", "cpu"))
     seeds_of(cfg)
+    for key in ("resume", "overwrite"):
+        flag(cfg, key, False)
+    flag(cfg.get("logger") or {}, "wandb", True, "logger.")
     threads = cfg.get("threads", 1)
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ValueError(f"threads must be a positive integer (torch's intra-op threads), got {threads!r}")
@@ -211,7 +211,7 @@ def build_run_parts(cfg: Mapping, seed: int, run_dir: str | Path,
     agent = make_agent(env, agent_cfg, device=device)
     log_cfg = cfg.get("logger", {})
     logger = RunLogger(run_dir, config={**cfg, "seed": seed, "command": command_line()},
-                       use_wandb=bool(log_cfg.get("wandb", True)),
+                       use_wandb=flag(log_cfg, "wandb", True, "logger."),
                        project=log_cfg.get("project", "airl_torchrl"),
                        name=f"{Path(run_dir).parent.name}-{Path(run_dir).name}",
                        group=log_cfg.get("group"))
@@ -232,7 +232,7 @@ def train_seeds(cfg: Mapping, run_dir: Path, tag: str = "rl", save_policies: boo
     results = []
     for seed in seeds_of(cfg):
         trainer = build_rl_run(cfg, seed, run_dir / f"seed_{seed}")
-        final = trainer.fit(resume=bool(cfg.get("resume", False)))
+        final = trainer.fit(resume=flag(cfg, "resume", False))
         if save_policies:
             save_policy(run_dir / f"seed_{seed}" / "expert.pt", trainer.agent, env_id, trainer.env,
                         seed=seed, eval_return=final["return"], env_steps=trainer.env_steps,
@@ -255,11 +255,13 @@ def train_experts(cfg: Mapping) -> dict:
     n_best = int(cfg["experts"]["n_best"])
     if not 1 <= n_best <= len(seeds):
         raise ValueError(f"experts.n_best must be in [1, {len(seeds)}], got {n_best}")
-    for key in ("n_trajectories", "subsample"):
-        if int(cfg["demos"][key]) < (0 if key == "n_trajectories" else 1):
-            raise ValueError(f"demos.{key} must be positive, got {cfg['demos'][key]}")
-    run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
-                              bool(cfg.get("resume", False)))
+    for key, least in (("n_trajectories", 0), ("subsample", 1)):
+        value = cfg["demos"][key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise ValueError(f"demos.{key} must be an integer >= {least}, got {value!r}")
+    flag(cfg["demos"], "deterministic", True, "demos.")
+    run_dir = prepare_run_dir(cfg["run_dir"], flag(cfg, "overwrite", False),
+                              flag(cfg, "resume", False))
     results = train_seeds(cfg, run_dir, tag="experts", save_policies=True)
     best = sorted(results, key=lambda r: r["return"], reverse=True)[:n_best]
     summary = {"env_id": env_id, "seeds": results, "experts": [r["seed"] for r in best],
@@ -269,9 +271,9 @@ def train_experts(cfg: Mapping) -> dict:
         summary["demos"] = make_demonstrations(
             env_id, [run_dir / f"seed_{r['seed']}" / "expert.pt" for r in best],
             out=dcfg.get("out") or run_dir / "demos", n_trajectories=int(dcfg["n_trajectories"]),
-            subsample=int(dcfg["subsample"]), deterministic=bool(dcfg["deterministic"]),
+            subsample=int(dcfg["subsample"]), deterministic=flag(dcfg, "deterministic", True, "demos."),
             seed=int(dcfg.get("seed", 12345)),
-            overwrite=bool(cfg.get("overwrite", False) or cfg.get("resume", False)))
+            overwrite=flag(cfg, "overwrite", False) or flag(cfg, "resume", False))
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 
@@ -288,12 +290,12 @@ def train_variants(cfg: Mapping) -> dict:
             raise ValueError(f"only= names unknown variants {sorted(unknown)}; "
                              f"known: {sorted(variants)}")
         variants = {name: variants[name] for name in only}
-    run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
-                              bool(cfg.get("resume", False)))
     configs = {name: {**cfg, "agent": {**cfg["agent"], **(over or {})}}
                for name, over in variants.items()}
     for c in configs.values():
-        validate_rl_config(c)  # all variants checked before the first one runs
+        validate_rl_config(c)  # all variants checked before the run folder is made
+    run_dir = prepare_run_dir(cfg["run_dir"], flag(cfg, "overwrite", False),
+                              flag(cfg, "resume", False))
     summary = {"env_id": cfg["env"]["id"], "command": command_line(), "config": cfg,
                "variants": {name: train_seeds(c, run_dir / name, tag=name)
                             for name, c in configs.items()}}

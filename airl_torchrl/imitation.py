@@ -19,6 +19,7 @@ from tensordict import TensorDict, TensorDictBase, unravel_key
 
 from airl_torchrl.agents import save_policy, set_fused
 from airl_torchrl.artifacts import demos_path
+from airl_torchrl.config_check import config_from_dict, flag
 from airl_torchrl.data import Demonstrations, load_demonstrations
 from airl_torchrl.data.lean_buffer import LeanReplayBuffer
 from airl_torchrl.envs import make_env
@@ -27,7 +28,9 @@ from airl_torchrl.guard import raise_unapplied
 from airl_torchrl.io import load_checkpoint, save_checkpoint
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.modules.networks import layer_widths
+from airl_torchrl.modules.discriminators import REWARD_INPUTS
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss, FastSACLoss
+from airl_torchrl.objectives.airl import GENERATOR_REWARDS
 from airl_torchrl.optim import adam_inputs, check_guardable, guarded_adam_step
 from airl_torchrl.trainer import Trainer, make_replay_buffer
 from airl_torchrl.transforms import (AbsorbingState, DemoStartStates, LearnedReward,
@@ -72,6 +75,12 @@ class DiscriminatorConfig:
             if self.implementation not in IMPLEMENTATIONS:
                 raise ValueError(f"implementation must be one of {sorted(IMPLEMENTATIONS)}")
             self.reward_input, self.generator_reward = IMPLEMENTATIONS[self.implementation]
+        if self.reward_input not in REWARD_INPUTS:
+            raise ValueError(f"discriminator.reward_input must be one of {REWARD_INPUTS}, "
+                             f"got {self.reward_input!r}")
+        if self.generator_reward not in GENERATOR_REWARDS:
+            raise ValueError(f"discriminator.generator_reward must be one of "
+                             f"{GENERATOR_REWARDS}, got {self.generator_reward!r}")
         if not self.lr > 0 or self.batch_size <= 0:
             raise ValueError("discriminator lr and batch_size must be positive")
         if self.policy_window is not None and (not isinstance(self.policy_window, int)
@@ -91,10 +100,17 @@ class DiscriminatorConfig:
 
 
 def discriminator_config(d: Mapping) -> DiscriminatorConfig:
-    unknown = set(d) - set(DiscriminatorConfig.__dataclass_fields__)
-    if unknown:
-        raise ValueError(f"unknown discriminator options {sorted(unknown)}")
-    return DiscriminatorConfig(**d)
+    return config_from_dict(DiscriminatorConfig, d, "discriminator")
+
+
+def check_imitation_config(cfg: Mapping) -> None:
+    """Every check of an imitation run's config that needs no env or data (clear errors
+    before a run folder is made)."""
+    from airl_torchrl.experiment import validate_rl_config
+
+    validate_rl_config(cfg)
+    discriminator_config(cfg["discriminator"])
+    flag(cfg, "absorbing", True)
 
 
 def load_expert_data(cfg: Mapping, env_id: str, base_env, absorbing: bool) -> Demonstrations:
@@ -277,7 +293,7 @@ def build_imitation_run(cfg: Mapping, seed: int, run_dir: str | Path) -> Trainer
     if cfg["trainer"].get("eval_critic"):
         raise ValueError("trainer.eval_critic: the critic learns the discriminator's reward, the "
                          "Monte-Carlo return is the env's; not comparable")
-    absorbing = bool(cfg.get("absorbing", True))
+    absorbing = flag(cfg, "absorbing", True)
     dcfg = discriminator_config(cfg["discriminator"])
     if dcfg.method == "airl" and cfg["agent"].get("algorithm", "sac") != "sac":
         raise ValueError("off-policy AIRL needs a SAC generator (log pi(a|s) enters D); "
@@ -397,18 +413,16 @@ def train_imitation(cfg: Mapping) -> dict:
     """Run off-policy AIRL or DAC for each seed of ``cfg``; save each run's reward artifact."""
     import json
 
-    from airl_torchrl.experiment import (command_line, prepare_run_dir, seeds_of, to_dict,
-                                         validate_rl_config)
+    from airl_torchrl.experiment import command_line, prepare_run_dir, seeds_of, to_dict
 
     cfg = to_dict(cfg)
-    validate_rl_config(cfg)  # fail early on a bad config, before the run folder is made
-    discriminator_config(cfg["discriminator"])
-    run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
-                              bool(cfg.get("resume", False)))
+    check_imitation_config(cfg)  # fail early on a bad config, before the run folder is made
+    run_dir = prepare_run_dir(cfg["run_dir"], flag(cfg, "overwrite", False),
+                              flag(cfg, "resume", False))
     results = []
     for seed in seeds_of(cfg):
         trainer = build_imitation_run(cfg, seed, run_dir / f"seed_{seed}")
-        final = trainer.fit(resume=bool(cfg.get("resume", False)))
+        final = trainer.fit(resume=flag(cfg, "resume", False))
         save_policy(run_dir / f"seed_{seed}" / "policy.pt", trainer.agent, cfg["env"]["id"],
                     trainer.env, seed=seed, eval_return=final["return"],
                     env_steps=trainer.env_steps, command=command_line(),

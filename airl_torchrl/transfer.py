@@ -12,15 +12,18 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Mapping
 
 from airl_torchrl.agents import load_policy, save_policy
 from airl_torchrl.artifacts import expert_path
+from airl_torchrl.config_check import flag
 from airl_torchrl.envs import make_env
 from airl_torchrl.evaluation import evaluate
 from airl_torchrl.imitation import (
     build_imitation_run,
+    check_imitation_config,
     check_reward_fits,
     expert_obs_norm,
     load_expert_data,
@@ -44,17 +47,38 @@ def check_transfer_config(cfg: dict) -> None:
         raise ValueError(f"unknown transfer options {sorted(unknown)}; known: {sorted(TRANSFER_KEYS)}")
     if t.get("init", "scratch") not in INITS:
         raise ValueError(f"transfer.init must be one of {INITS}, got {t.get('init')!r}")
+    for key in ("random_start", "reset_gating"):
+        flag(t, key, False, "transfer.")
     actor = {**cfg["agent"], **(t.get("agent") or {})}.get("actor", "gaussian")
-    if actor != "mcp" and (t.get("mcp_train", "all") != "all" or t.get("reset_gating", False)):
+    if actor != "mcp" and (t.get("mcp_train", "all") != "all" or flag(t, "reset_gating", False)):
         raise ValueError("transfer.mcp_train / transfer.reset_gating need an MCP actor "
                          "(agent.actor=mcp)")
+    if t.get("init", "scratch") == "imitation" and t.get("reward") and not t.get("policy"):
+        raise ValueError("transfer.init=imitation with a given transfer.reward needs the "
+                         "imitation policy too (transfer.policy=...)")
+
+
+def check_policy_fits_actor(policy_path, agent_cfg: Mapping) -> None:
+    """transfer.init=imitation copies the imitation policy's weights into the transfer actor:
+    both must be the same kind of actor (Gaussian, or MCP with as many primitives)."""
+    from airl_torchrl.io import load_checkpoint
+
+    saved = load_checkpoint(policy_path).get("agent_config", {})
+    shape = lambda c: (c.get("actor", "gaussian"), c.get("mcp_primitives", 8) if  # noqa: E731
+                       c.get("actor") == "mcp" else None, tuple(c.get("hidden", (256, 256))))
+    if shape(saved) != shape(agent_cfg):
+        raise ValueError(f"transfer.policy {policy_path} is an actor={shape(saved)[0]} policy "
+                         f"(mcp_primitives={shape(saved)[1]}, hidden={list(shape(saved)[2])}); "
+                         f"this run's agent has actor={shape(agent_cfg)[0]} (mcp_primitives="
+                         f"{shape(agent_cfg)[1]}, hidden={list(shape(agent_cfg)[2])}): set "
+                         "agent.actor / agent.mcp_primitives / agent.hidden as it was trained")
 
 
 def imitation_stage(cfg: dict, seed: int, stage_dir: Path) -> tuple[Path, Path, dict]:
     from airl_torchrl.experiment import command_line
 
     trainer = build_imitation_run(cfg, seed, stage_dir)
-    final = trainer.fit(resume=bool(cfg.get("resume", False)))
+    final = trainer.fit(resume=flag(cfg, "resume", False))
     save_reward_artifact(stage_dir / "reward.pt", trainer)
     save_policy(stage_dir / "policy.pt", trainer.agent, cfg["env"]["id"], trainer.env, seed=seed,
                 eval_return=final["return"], env_steps=trainer.env_steps, command=command_line(),
@@ -89,7 +113,7 @@ def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_
     check_reward_fits(reward, reward_path, make_env(target, transforms=indicator()))
     reward = reward.to(device)
     starts = []
-    if t.get("random_start", False):
+    if flag(t, "random_start", False, "transfer."):
         start_policy = load_policy(t.get("start_policy") or expert_path(target),
                                    make_env(target, device=device), device=device)
         starts = [RandomStartStates(start_policy, max_steps=int(t.get("random_start_max_steps", 100)))]
@@ -106,9 +130,10 @@ def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_
     if t.get("init", "scratch") == "imitation":
         if policy_path is None:
             raise ValueError("transfer.init=imitation needs an imitation policy (transfer.policy)")
+        check_policy_fits_actor(policy_path, asdict(p.agent_cfg))
         agent.policy_eval.load_state_dict(load_policy(policy_path, p.eval_env).state_dict())
     if p.agent_cfg.actor == "mcp":
-        if t.get("reset_gating", False):
+        if flag(t, "reset_gating", False, "transfer."):
             reset_gating(agent.policy_eval)
         set_mcp_trainable(agent.policy_eval, t.get("mcp_train", "all"))
     trainer = Trainer(p.trainer_cfg, p.env, p.eval_env, agent, run_dir, logger=p.logger,
@@ -130,9 +155,13 @@ def run_transfer(cfg: Mapping) -> dict:
     for key in ("reward", "policy", "start_policy"):
         if cfg["transfer"].get(key):
             require_file(cfg["transfer"][key], f"transfer.{key}")
+    if not cfg["transfer"].get("reward"):  # the imitation stage runs first
+        check_imitation_config(cfg)
+    if cfg["transfer"].get("init", "scratch") == "imitation" and cfg["transfer"].get("policy"):
+        check_policy_fits_actor(cfg["transfer"]["policy"], stage_config(cfg)["agent"])
     t = cfg["transfer"]
-    run_dir = prepare_run_dir(cfg["run_dir"], bool(cfg.get("overwrite", False)),
-                              bool(cfg.get("resume", False)))
+    run_dir = prepare_run_dir(cfg["run_dir"], flag(cfg, "overwrite", False),
+                              flag(cfg, "resume", False))
     target = t["env_id"]
     results = []
     for seed in seeds_of(cfg):
@@ -147,7 +176,7 @@ def run_transfer(cfg: Mapping) -> dict:
                        imitation_env_steps=int(final.get("step", cfg["trainer"]["total_steps"])),
                        imitation_seconds=time.perf_counter() - t0)
         trainer = build_transfer_run(cfg, seed, seed_dir / "transfer", reward_path, policy_path)
-        if cfg.get("resume", False):
+        if flag(cfg, "resume", False):
             trainer.resume()
         if policy_path is not None:  # the imitation policy on the target env, not retrained
             imitation = load_policy(policy_path, trainer.eval_env)

@@ -60,6 +60,19 @@ def test_every_subcommand_has_help(command, capsys):
     (["transfer", "transfer.policy=/no/such/policy.pt"], "transfer.policy: no such file"),
     (["transfer", "+transfer.nosuch=1"], "unknown transfer options ['nosuch']"),
     (["transfer", "transfer.env_id=NoSuchEnv-v9"], "unknown env id 'NoSuchEnv-v9'"),
+    # a value of the wrong type names its key (not a TypeError deep in a check), and a switch
+    # is true or false, not read by its truthiness ("off" would be true)
+    (["imitate", "agent.lr=abc"], "agent.lr must be a number, got 'abc'"),
+    (["imitate", "discriminator.gp_weight=abc"], "discriminator.gp_weight must be a number"),
+    (["imitate", "trainer.warmup_steps=1.5"], "trainer.warmup_steps must be an integer, got 1.5"),
+    (["imitate", "absorbing=off"], "absorbing must be true or false, got 'off'"),
+    (["imitate", "logger.wandb=maybe"], "logger.wandb must be true or false"),
+    (["imitate", "discriminator.reward_input=foo"], "discriminator.reward_input must be one of"),
+    (["transfer", "transfer.random_start=no"], "transfer.random_start must be true or false"),
+    (["transfer", "+transfer.agent.lr=abc"], "agent.lr must be a number"),
+    (["transfer", "discriminator.gp_weight=abc"], "discriminator.gp_weight must be a number"),
+    (["transfer", "transfer.init=imitation", f"transfer.reward={reward_path('PointMazeLeft-v0')}"],
+     "needs the imitation policy too"),
 ])
 def test_bad_input_is_one_line_and_a_nonzero_exit(argv, says, tmp_path, capsys):
     run = tmp_path / "run"

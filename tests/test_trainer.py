@@ -213,3 +213,19 @@ def test_one_check_for_many_quantities_names_the_first_non_finite():
         check_all_finite({"parameter of actor": torch.tensor(float("-inf"))}, "SACLoss", 6,
                          state_is_good=False)
     assert not err.value.state_is_good
+
+
+def test_config_sections_take_integral_floats_and_refuse_other_types():
+    """trainer.total_steps=1e6 (a float to the config parser) is the integer 1,000,000; a
+    fractional value for an integer option, or a string for a number, names its key."""
+    from airl_torchrl.experiment import trainer_config
+
+    cfg = trainer_config({"total_steps": 1e6, "utd_ratio": 1})
+    assert cfg.total_steps == 1_000_000 and isinstance(cfg.total_steps, int)
+    assert cfg.utd_ratio == 1.0
+    with pytest.raises(ValueError, match=r"trainer\.eval_every must be an integer, got 2.5"):
+        trainer_config({"eval_every": 2.5})
+    with pytest.raises(ValueError, match=r"trainer\.progress must be true or false, got 'yes'"):
+        trainer_config({"progress": "yes"})
+    with pytest.raises(ValueError, match=r"trainer\.checkpoint_every must be an integer or null"):
+        trainer_config({"checkpoint_every": "often"})

@@ -73,6 +73,13 @@ def test_transfer_from_the_imitation_policy(tmp_path):
     with pytest.raises(ValueError, match="imitation policy"):
         build_transfer_run(transfer_cfg(tmp_path, "transfer.init=imitation"), 0, tmp_path / "u",
                            reward_path("PointMazeLeft-v0"), None)
+    # an MCP imitation policy cannot seed a Gaussian actor (nor 4 primitives 8): one line says so
+    mcp = make_agent(env, AgentConfig(hidden=(32, 32), actor="mcp", mcp_primitives=4))
+    save_policy(tmp_path / "mcp.pt", mcp, "PointMazeLeft-v0", env)
+    for overrides in ([], ["agent.actor=mcp", "agent.mcp_primitives=8"]):
+        with pytest.raises(ValueError, match="is an actor=mcp policy \\(mcp_primitives=4"):
+            build_transfer_run(transfer_cfg(tmp_path, "transfer.init=imitation", *overrides), 0,
+                               tmp_path / "v", reward_path("PointMazeLeft-v0"), tmp_path / "mcp.pt")
 
 
 def test_mcp_gating_only_transfer_keeps_the_primitives(tmp_path):

@@ -1,0 +1,70 @@
+"""Checking a recipe's config sections against the dataclasses that hold them, so that a
+mistyped value (``agent.lr=abc``, ``absorbing=off``) is refused in one line naming its key,
+before anything runs."""
+from __future__ import annotations
+
+import collections.abc
+import types
+import typing
+from typing import Any, Mapping
+
+
+def _describe(hint) -> str:
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return " or ".join(_describe(h) for h in typing.get_args(hint))
+    if hint is type(None):
+        return "null"
+    if typing.get_origin(hint) in (collections.abc.Sequence, list, tuple):
+        return "a list"
+    return {bool: "true or false", int: "an integer", float: "a number",
+            str: "a string"}.get(hint, str(hint))
+
+
+def _fits(value: Any, hint) -> bool:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_fits(value, h) for h in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if origin in (collections.abc.Sequence, list, tuple):
+        return isinstance(value, (list, tuple))  # the entries: the dataclass' own checks
+    return True  # other annotations: the dataclass' own checks
+
+
+def config_from_dict(cls, values: Mapping, section: str):
+    """``cls(**values)`` once every key is a field of ``cls`` and every value fits its
+    annotation (an integral float such as 1e6 is taken as an integer); a ValueError naming
+    ``section.key`` otherwise."""
+    hints = typing.get_type_hints(cls)
+    unknown = set(values) - set(cls.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"unknown {section} options {sorted(unknown)}; known: "
+                         f"{sorted(cls.__dataclass_fields__)}")
+    values = dict(values)
+    for key, value in values.items():
+        hint = hints[key]
+        if (isinstance(value, float) and value.is_integer() and not _fits(value, hint)
+                and _fits(int(value), hint)):
+            values[key] = value = int(value)
+        if not _fits(value, hint):
+            raise ValueError(f"{section}.{key} must be {_describe(hint)}, got {value!r}")
+    return cls(**values)
+
+
+def flag(section: Mapping, key: str, default: bool, where: str = "") -> bool:
+    """A true/false option of a config section; anything else (``off``, ``no``, 1) is refused
+    rather than read by its truthiness."""
+    value = section.get(key, default)
+    if value is None:
+        value = default
+    if not isinstance(value, bool):
+        raise ValueError(f"{where}{key} must be true or false, got {value!r}")
+    return value
