@@ -172,7 +172,7 @@ def _plot(args) -> int:
         label, sep, pattern = spec.partition("=")
         paths = sorted(glob.glob(pattern, recursive=True))
         if not sep or not paths:
-            raise SystemExit(f"--runs wants LABEL=GLOB matching eval.csv files; {spec!r} matched none")
+            raise ValueError(f"--runs wants LABEL=GLOB matching eval.csv files; {spec!r} matched none")
         methods[label] = paths
     panels = split_panels(methods)
     if list(panels) == [""]:  # no env/ prefixes: one panel titled --title
@@ -182,7 +182,7 @@ def _plot(args) -> int:
         label, _, value = spec.partition("=")
         panel, _, name = label.rpartition("/")  # env/label: a line in that env's panel only
         if panel and panel not in panels:
-            raise SystemExit(f"--hline {spec!r}: no panel {panel!r} (panels: {', '.join(panels)})")
+            raise ValueError(f"--hline {spec!r}: no panel {panel!r} (panels: {', '.join(panels)})")
         for title in ([panel] if panel else list(panels)):
             hlines.setdefault(title, {})[name] = float(value)
     out = plot_panels(panels, args.out, column=args.column, hlines=hlines)

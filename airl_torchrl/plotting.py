@@ -16,6 +16,9 @@ def curve_stats(paths: Sequence[str | os.PathLike], column: str = "return"):
     runs = [read_eval_csv(p) for p in paths]
     if not runs or any(not r for r in runs):
         raise ValueError(f"no evaluation rows in {list(paths)}")
+    for path, r in zip(paths, runs):
+        if column not in r[0]:
+            raise ValueError(f"{path} has no column {column!r}; it has: {', '.join(r[0])}")
     steps = sorted(set.intersection(*[{row["step"] for row in r} for r in runs]))
     values = np.array([[next(row[column] for row in r if row["step"] == s) for s in steps]
                        for r in runs])

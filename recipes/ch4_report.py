@@ -26,6 +26,8 @@ from airl_torchrl.plotting import curve_stats, plot_panels
 def runs_by_env(root: Path, envs: list[str]) -> dict[str, dict[str, list[Path]]]:
     panels = {}
     for env in envs:
+        if not (root / env).is_dir():
+            raise SystemExit(f"no runs under {root / env} (no such folder)")
         dirs = sorted((d for d in (root / env).iterdir() if d.is_dir()),
                       key=lambda d: (d.name.startswith("dr_"), d.name))  # baselines first
         variants = {d.name: sorted(d.glob("seed_*/eval.csv")) for d in dirs

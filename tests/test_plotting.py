@@ -47,8 +47,13 @@ def test_plot_cli_writes_png_and_markdown_table(tmp_path, capsys):
     assert out.is_file()
     table = out.with_suffix(".md").read_text()
     assert "| mine | 2 | 200 | 3.00 +- 1.00 | 0.50 |" in table  # stds 0 and 1 over the curve
-    with pytest.raises(SystemExit, match="matched none"):
+    with pytest.raises(ValueError, match="matched none"):
         main(["plot", "--runs", f"x={tmp_path}/nothing/*.csv", "--out", str(out)])
+    with pytest.raises(ValueError, match="has no column 'nosuch'; it has: step, return"):
+        main(["plot", "--runs", f"mine={tmp_path}/m/*/eval.csv", "--out", str(out),
+              "--column", "nosuch"])
+    from airl_torchrl.cli import console  # as the command: one line, status 2
+    assert console(["plot", "--runs", f"x={tmp_path}/nothing/*.csv", "--out", str(out)]) == 2
 
 
 def test_plot_cli_draws_one_panel_per_env(tmp_path, monkeypatch):
@@ -91,6 +96,8 @@ def test_ch4_report_table_on_synthetic_runs(tmp_path):
                               "critic_q0": q0, "mc_return0": 2.0}, step=step)
     panels = report.runs_by_env(tmp_path, ["E-v0"])
     assert list(panels["E-v0"]) == ["td3", "dr_td3_advantage"]  # the baseline first
+    with pytest.raises(SystemExit, match="no runs under .*F-v0 \\(no such folder\\)"):
+        report.runs_by_env(tmp_path, ["E-v0", "F-v0"])  # an env with no runs: one line
     md = report.table(panels)
     # td3: finals 2 and 4; curve std (0.5 at 100, 1.0 at 200) -> 0.75; bias -1 and 1; Q0 std 1
     assert "| E-v0 | td3 | 2 | 200 | 3.0 +- 1.0 | 0.8 | 0.00 +- 1.00 | 0.50 | 1.00 (0.00) |" in md
@@ -101,7 +108,7 @@ def test_plot_cli_refuses_a_reference_line_for_an_unknown_panel(tmp_path):
     from airl_torchrl.cli import main
 
     fake_run(tmp_path / "A-v0" / "td3" / "s0", [1.0, 2.0])
-    with pytest.raises(SystemExit, match="no panel 'B-v0'"):
+    with pytest.raises(ValueError, match="no panel 'B-v0'"):
         main(["plot", "--runs", f"A-v0/td3={tmp_path}/A-v0/td3/*/eval.csv",
               "--out", str(tmp_path / "f.png"), "--hline", "B-v0/expert=1"])
 
