@@ -417,12 +417,18 @@ class Trainer:
                     self.save()
                 if self.env_steps >= cfg.total_steps:
                     break
+        except BaseException:
+            bar.close()
+            raise
         finally:
             collector.shutdown()
-            bar.close()
             elapsed = time.perf_counter() - t0
             self.steps_per_second = (self.env_steps - steps0) / max(elapsed, 1e-9)
         if not self.eval_history or self.eval_history[-1]["step"] != self.env_steps:
             self.evaluate()
             self.save()
+        if self.eval_history:  # the bar's last line shows the final evaluation
+            bar.set_postfix(sps=f"{self.steps_per_second:.0f}",
+                            eval_return=f"{self.eval_history[-1]['return']:.2f}")
+        bar.close()
         return self.eval_history[-1]

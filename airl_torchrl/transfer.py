@@ -192,8 +192,10 @@ def run_transfer(cfg: Mapping) -> dict:
         row.update({"transfer_return": final["return"], "transfer_return_learned": final["return_learned"],
                     "env_steps": trainer.env_steps, "transfer_seconds": time.perf_counter() - t0})
         trainer.logger.close()
-        print(f"[transfer] {cfg['env']['id']} -> {target} seed {seed}: true return {final['return']:.2f}"
-              f" (imitation policy on target: {row.get('imitation_return_target', float('nan')):.2f})")
+        on_target = (f" (imitation policy on target: {row['imitation_return_target']:.2f})"
+                     if "imitation_return_target" in row else "")  # no policy given: none
+        print(f"[transfer] {cfg['env']['id']} -> {target} seed {seed}: true return "
+              f"{final['return']:.2f}{on_target}")
         results.append(row)
     try:
         expert_env = make_env(target, seed=0)

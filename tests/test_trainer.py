@@ -229,3 +229,14 @@ def test_config_sections_take_integral_floats_and_refuse_other_types():
         trainer_config({"progress": "yes"})
     with pytest.raises(ValueError, match=r"trainer\.checkpoint_every must be an integer or null"):
         trainer_config({"checkpoint_every": "often"})
+
+
+def test_the_progress_bar_ends_on_the_final_evaluation(tmp_path, capsys):
+    """total_steps not a multiple of eval_every: the run ends with one more evaluation, and the
+    bar's last line shows it (not the evaluation before)."""
+    trainer = small_trainer(tmp_path, total_steps=250, warmup_steps=50, eval_every=200,
+                            progress=True)
+    final = trainer.train()
+    assert [e["step"] for e in trainer.eval_history] == [200, 250]
+    last_line = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
+    assert f"eval_return={final['return']:.2f}" in last_line, last_line
