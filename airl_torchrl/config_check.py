@@ -39,15 +39,19 @@ def _fits(value: Any, hint) -> bool:
     return True  # other annotations: the dataclass' own checks
 
 
+def check_keys(values: Mapping | None, known, section: str) -> None:
+    """A section that no dataclass holds: refuse keys it has no use for (``+env.foo=1``)."""
+    unknown = set(values or {}) - set(known)
+    if unknown:
+        raise ValueError(f"unknown {section} options {sorted(unknown)}; known: {sorted(known)}")
+
+
 def config_from_dict(cls, values: Mapping, section: str):
     """``cls(**values)`` once every key is a field of ``cls`` and every value fits its
     annotation (an integral float such as 1e6 is taken as an integer); a ValueError naming
     ``section.key`` otherwise."""
     hints = typing.get_type_hints(cls)
-    unknown = set(values) - set(cls.__dataclass_fields__)
-    if unknown:
-        raise ValueError(f"unknown {section} options {sorted(unknown)}; known: "
-                         f"{sorted(cls.__dataclass_fields__)}")
+    check_keys(values, cls.__dataclass_fields__, section)
     values = dict(values)
     for key, value in values.items():
         hint = hints[key]

@@ -23,7 +23,7 @@ from airl_torchrl.agents import (
     make_agent,
     save_policy,
 )
-from airl_torchrl.config_check import config_from_dict, flag
+from airl_torchrl.config_check import check_keys, config_from_dict, flag
 from airl_torchrl.data import collect_demonstrations, save_demonstrations
 from torchrl.envs import EnvBase
 
@@ -165,6 +165,8 @@ def validate_rl_config(cfg: Mapping) -> dict:
     seeds_of(cfg)
     for key in ("resume", "overwrite"):
         flag(cfg, key, False)
+    check_keys(cfg["env"], ("id", "device"), "env")
+    check_keys(cfg.get("logger"), ("wandb", "project", "group"), "logger")
     flag(cfg.get("logger") or {}, "wandb", True, "logger.")
     threads = cfg.get("threads", 1)
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
@@ -255,6 +257,7 @@ def train_experts(cfg: Mapping) -> dict:
     n_best = int(cfg["experts"]["n_best"])
     if not 1 <= n_best <= len(seeds):
         raise ValueError(f"experts.n_best must be in [1, {len(seeds)}], got {n_best}")
+    check_keys(cfg["demos"], ("n_trajectories", "subsample", "deterministic", "seed", "out"), "demos")
     for key, least in (("n_trajectories", 0), ("subsample", 1)):
         value = cfg["demos"][key]
         if isinstance(value, bool) or not isinstance(value, int) or value < least:

@@ -19,7 +19,7 @@ from tensordict import TensorDict, TensorDictBase, unravel_key
 
 from airl_torchrl.agents import save_policy, set_fused
 from airl_torchrl.artifacts import demos_path
-from airl_torchrl.config_check import config_from_dict, flag
+from airl_torchrl.config_check import check_keys, config_from_dict, flag
 from airl_torchrl.data import Demonstrations, load_demonstrations
 from airl_torchrl.data.lean_buffer import LeanReplayBuffer
 from airl_torchrl.envs import make_env
@@ -111,6 +111,7 @@ def check_imitation_config(cfg: Mapping) -> None:
     validate_rl_config(cfg)
     discriminator_config(cfg["discriminator"])
     flag(cfg, "absorbing", True)
+    check_keys(cfg.get("demos"), ("path", "n_trajectories", "start_prob"), "demos")
 
 
 def load_expert_data(cfg: Mapping, env_id: str, base_env, absorbing: bool) -> Demonstrations:
