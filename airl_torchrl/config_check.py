@@ -60,7 +60,13 @@ def config_from_dict(cls, values: Mapping, section: str):
             values[key] = value = int(value)
         if not _fits(value, hint):
             raise ValueError(f"{section}.{key} must be {_describe(hint)}, got {value!r}")
-    return cls(**values)
+    try:
+        return cls(**values)
+    except ValueError as err:  # the dataclass' own checks name the bare field: add its section
+        message = str(err)
+        if message.split(" ", 1)[0] in cls.__dataclass_fields__:
+            raise ValueError(f"{section}.{message}") from None
+        raise
 
 
 def flag(section: Mapping, key: str, default: bool, where: str = "") -> bool:

@@ -229,6 +229,9 @@ def test_config_sections_take_integral_floats_and_refuse_other_types():
         trainer_config({"progress": "yes"})
     with pytest.raises(ValueError, match=r"trainer\.checkpoint_every must be an integer or null"):
         trainer_config({"checkpoint_every": "often"})
+    # the dataclass' own value checks name the section too
+    with pytest.raises(ValueError, match=r"^trainer\.buffer_size \(10\) must be at least"):
+        trainer_config({"buffer_size": 10, "batch_size": 20})
 
 
 def test_the_progress_bar_ends_on_the_final_evaluation(tmp_path, capsys):
