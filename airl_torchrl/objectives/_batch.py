@@ -15,10 +15,14 @@ def batch_entry(owner: object, td: TensorDictBase, key: NestedKey, what: str
     """``td[key]``, or a KeyError naming the key, ``what`` it is, and the keys ``td`` has."""
     value = td.get(key, None)
     if value is None:
-        has = ", ".join(sorted(_path(x) for x in td.keys(True, True)))
-        raise KeyError(f"{type(owner).__name__}: the batch has no entry {_path(key)} ({what}); "
-                       f"it has: {has}")
+        _missing(owner, td, key, what)
     return value
+
+
+def _missing(owner: object, td: TensorDictBase, key: NestedKey, what: str) -> None:
+    has = ", ".join(sorted(_path(x) for x in td.keys(True, True)))
+    raise KeyError(f"{type(owner).__name__}: the batch has no entry {_path(key)} ({what}); "
+                   f"it has: {has}")
 
 
 def key_entry(loss, td: TensorDictBase, name: str, under_next: bool = False
@@ -28,8 +32,11 @@ def key_entry(loss, td: TensorDictBase, name: str, under_next: bool = False
     key = getattr(loss.tensor_keys, name)
     if under_next:
         key = ("next", *key) if isinstance(key, tuple) else ("next", key)
-    where = " under next" if under_next else ""
-    return batch_entry(loss, td, key, f"the {name} key{where}; rename it with set_keys({name}=...)")
+    value = td.get(key, None)
+    if value is None:  # the message is built only when it is needed (this runs every update)
+        where = " under next" if under_next else ""
+        _missing(loss, td, key, f"the {name} key{where}; rename it with set_keys({name}=...)")
+    return value
 
 
 def one_row_per_transition(td: TensorDictBase) -> TensorDictBase:

@@ -91,32 +91,33 @@ class AdversarialLoss(LossModule):
                 else td.get(k.next_observation, None))
         terminated = self._entry(td, "terminated")
         self._check_inputs(obs, act, nobs, terminated)
-        # [B] flags as [B, 1]: a bare [B] would broadcast against the [B, 1] scores
-        terminated = terminated.reshape(*obs.shape[:-1], 1)
+        if terminated.dim() == obs.dim() - 1:  # [B] flags as [B, 1]: a bare [B] would
+            terminated = terminated.unsqueeze(-1)  # broadcast against the [B, 1] scores
         return self.discriminator.inputs(obs, act, nobs), terminated
 
     def _check_inputs(self, obs, act, nobs, terminated) -> None:
         """Clear errors for what would otherwise fail deep in a matrix product, or broadcast
         silently (a [B, 1] action against a 2-D action space, a [B] weight against [B, 1])."""
-        name, disc = type(self).__name__, self.discriminator
-        for what, x, dim in (("observation", obs, getattr(disc, "obs_dim", None)),
-                             ("action", act, getattr(disc, "act_dim", None)),
-                             ("next_observation", nobs, getattr(disc, "obs_dim", None))):
+        name, disc, batch = type(self).__name__, self.discriminator, obs.shape[:-1]
+        obs_dim, act_dim = getattr(disc, "obs_dim", None), getattr(disc, "act_dim", None)
+        for what, x, dim in (("observation", obs, obs_dim), ("action", act, act_dim),
+                             ("next_observation", nobs, obs_dim)):
             if x is None:
                 continue
-            if x.dim() == 0 or (dim is not None and x.shape[-1] != dim):
+            shape = x.shape
+            if not shape or (dim is not None and shape[-1] != dim):
                 raise ValueError(f"{name}: {what} must end in {dim} features (the "
-                                 f"discriminator's), got shape {tuple(x.shape)}")
-            if x.shape[:-1] != obs.shape[:-1]:
-                raise ValueError(f"{name}: {what} has batch shape {tuple(x.shape[:-1])}, the "
-                                 f"observation {tuple(obs.shape[:-1])}")
+                                 f"discriminator's), got shape {tuple(shape)}")
+            if shape[:-1] != batch:
+                raise ValueError(f"{name}: {what} has batch shape {tuple(shape[:-1])}, the "
+                                 f"observation {tuple(batch)}")
         dtype = next(disc.parameters()).dtype
         if obs.dtype != dtype or act.dtype != dtype:
             raise TypeError(f"{name}: observations and actions must be {dtype} like the "
                             f"discriminator, got {obs.dtype} and {act.dtype} (cast the data, "
                             f"e.g. td.float())")
-        if terminated.shape not in (obs.shape[:-1], obs.shape[:-1] + (1,)):
-            raise ValueError(f"{name}: terminated must have shape {tuple(obs.shape[:-1]) + (1,)}"
+        if terminated.shape != batch + (1,) and terminated.shape != batch:
+            raise ValueError(f"{name}: terminated must have shape {tuple(batch) + (1,)}"
                              f", got {tuple(terminated.shape)}")
 
     def logits(self, td: TensorDictBase) -> torch.Tensor:
