@@ -95,6 +95,14 @@ class AdversarialLoss(LossModule):
             terminated = terminated.unsqueeze(-1)  # broadcast against the [B, 1] scores
         return self.discriminator.inputs(obs, act, nobs), terminated
 
+    def _param_dtype(self) -> torch.dtype:
+        # one parameter held outside the module's registry (walking parameters() each update
+        # costs ~20 us); .to(dtype) converts it in place, so its dtype stays the module's
+        ref = self.__dict__.get("_dtype_ref")
+        if ref is None:
+            ref = self.__dict__["_dtype_ref"] = next(self.discriminator.parameters())
+        return ref.dtype
+
     def _check_inputs(self, obs, act, nobs, terminated) -> None:
         """Clear errors for what would otherwise fail deep in a matrix product, or broadcast
         silently (a [B, 1] action against a 2-D action space, a [B] weight against [B, 1])."""
@@ -111,7 +119,7 @@ class AdversarialLoss(LossModule):
             if shape[:-1] != batch:
                 raise ValueError(f"{name}: {what} has batch shape {tuple(shape[:-1])}, the "
                                  f"observation {tuple(batch)}")
-        dtype = next(disc.parameters()).dtype
+        dtype = self._param_dtype()
         if obs.dtype != dtype or act.dtype != dtype:
             raise TypeError(f"{name}: observations and actions must be {dtype} like the "
                             f"discriminator, got {obs.dtype} and {act.dtype} (cast the data, "
@@ -157,8 +165,10 @@ class AdversarialLoss(LossModule):
         for half in (expert, policy):
             inputs, terminated = self._unpack(half)
             # one row per transition: a collector's [envs, time] batch is flattened
-            rows = [x.reshape(-1, x.shape[-1]) for x in inputs]
-            halves.append((rows, terminated.reshape(-1, 1)))
+            if inputs[0].dim() != 2:
+                inputs = [x.reshape(-1, x.shape[-1]) for x in inputs]
+                terminated = terminated.reshape(-1, 1)
+            halves.append((inputs, terminated))
         (inputs_e, term_e), (inputs_p, term_p) = halves
         if inputs_e[0].shape[0] != inputs_p[0].shape[0]:
             raise ValueError(f"expert and policy batches must have the same size, got "
