@@ -116,6 +116,13 @@ def test_learned_reward_relabels_samples_and_never_touches_storage():
     assert calls == [8, 10]
 
 
+def maze_env_reward(td):
+    """PointMazeLeft's own reward: -||s - goal|| - 0.001 ||a||^2, computed before the step."""
+    goal = torch.tensor([0.3, 0.5, 0.0])
+    return (-(td["observation"] - goal).norm(dim=-1, keepdim=True)
+            - 1e-3 * td["action"].pow(2).sum(-1, keepdim=True))
+
+
 def test_learned_reward_env_transform_keeps_env_reward():
     reward_module = torch.nn.Linear(3, 1)
     lr = LearnedReward(lambda td: reward_module(td["observation"]), frozen=False)
@@ -124,10 +131,7 @@ def test_learned_reward_env_transform_keeps_env_reward():
     td = env.rollout(20)
     with torch.no_grad():
         torch.testing.assert_close(td["next", "reward"], reward_module(td["observation"]))
-    # the env's own reward: -||s - goal|| - 0.001 ||a||^2, computed before the step
-    goal = torch.tensor([0.3, 0.5, 0.0])
-    expected = -(td["observation"] - goal).norm(dim=-1, keepdim=True) - 1e-3 * td["action"].pow(2).sum(-1, keepdim=True)
-    torch.testing.assert_close(td["next", "env_reward"], expected, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(td["next", "env_reward"], maze_env_reward(td), rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(td["next", "episode_reward"][-1], td["next", "reward"].sum(0), rtol=1e-5, atol=1e-5)
 
 
@@ -142,9 +146,7 @@ def test_learned_reward_env_transform_under_its_own_key():
     td = env.rollout(10)
     with torch.no_grad():
         torch.testing.assert_close(td["next", "r_learned"], reward_module(td["observation"]))
-    goal = torch.tensor([0.3, 0.5, 0.0])
-    expected = -(td["observation"] - goal).norm(dim=-1, keepdim=True) - 1e-3 * td["action"].pow(2).sum(-1, keepdim=True)
-    torch.testing.assert_close(td["next", "reward"], expected, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(td["next", "reward"], maze_env_reward(td), rtol=1e-5, atol=1e-5)
 
 
 def test_frozen_module_and_bad_reward_shape():
