@@ -123,30 +123,21 @@ def maze_env_reward(td):
             - 1e-3 * td["action"].pow(2).sum(-1, keepdim=True))
 
 
-def test_learned_reward_env_transform_keeps_env_reward():
+@pytest.mark.parametrize("out_key", [("next", "reward"), ("next", "r_learned")])
+def test_learned_reward_env_transform_keeps_env_reward(out_key):
+    """The learned reward replaces the env's, which is kept under env_reward, or, under a key
+    of its own, is added beside it; the specs declare what it writes (check_env_specs)."""
     reward_module = torch.nn.Linear(3, 1)
-    lr = LearnedReward(lambda td: reward_module(td["observation"]), frozen=False)
+    lr = LearnedReward(lambda td: reward_module(td["observation"]), out_key=out_key, frozen=False)
     env = make_env("PointMazeLeft-v0", seed=0, transforms=[lr])
     check_env_specs(env)
     td = env.rollout(20)
     with torch.no_grad():
-        torch.testing.assert_close(td["next", "reward"], reward_module(td["observation"]))
+        torch.testing.assert_close(td[out_key], reward_module(td["observation"]))
     torch.testing.assert_close(td["next", "env_reward"], maze_env_reward(td), rtol=1e-5, atol=1e-5)
+    if out_key != ("next", "reward"):  # the env's reward is left as it is
+        torch.testing.assert_close(td["next", "reward"], maze_env_reward(td), rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(td["next", "episode_reward"][-1], td["next", "reward"].sum(0), rtol=1e-5, atol=1e-5)
-
-
-def test_learned_reward_env_transform_under_its_own_key():
-    """out_key=("next", "r_learned"): the env's reward stays, the learned one is added, and
-    the specs declare it (check_env_specs)."""
-    reward_module = torch.nn.Linear(3, 1)
-    lr = LearnedReward(lambda td: reward_module(td["observation"]), out_key=("next", "r_learned"),
-                       keep_env_reward=False)
-    env = make_env("PointMazeLeft-v0", seed=0, transforms=[lr])
-    check_env_specs(env)
-    td = env.rollout(10)
-    with torch.no_grad():
-        torch.testing.assert_close(td["next", "r_learned"], reward_module(td["observation"]))
-    torch.testing.assert_close(td["next", "reward"], maze_env_reward(td), rtol=1e-5, atol=1e-5)
 
 
 def test_frozen_module_and_bad_reward_shape():
