@@ -34,8 +34,9 @@ def _fits(value: Any, hint) -> bool:
         return isinstance(value, (int, float)) and not isinstance(value, bool)
     if hint is str:
         return isinstance(value, str)
-    if origin in (collections.abc.Sequence, list, tuple):
-        return isinstance(value, (list, tuple))  # the entries: the dataclass' own checks
+    if origin in (collections.abc.Sequence, list, tuple):  # a list, tuple, ListConfig, array
+        return (not isinstance(value, (str, bytes, collections.abc.Mapping))
+                and hasattr(value, "__len__") and hasattr(value, "__iter__"))  # entries: the dataclass' checks
     return True  # other annotations: the dataclass' own checks
 
 
@@ -70,11 +71,20 @@ def config_from_dict(cls, values: Mapping, section: str):
 
 
 def flag(section: Mapping, key: str, default: bool, where: str = "") -> bool:
-    """A true/false option of a config section; anything else (``off``, ``no``, 1) is refused
-    rather than read by its truthiness."""
+    """A true/false option of a config section (``default`` when absent); anything else
+    (``off``, ``no``, 1, null) is refused rather than read by its truthiness."""
     value = section.get(key, default)
-    if value is None:
-        value = default
     if not isinstance(value, bool):
         raise ValueError(f"{where}{key} must be true or false, got {value!r}")
+    return value
+
+
+def integer(section: Mapping, key: str, least: int, where: str = "") -> int:
+    """An integer option of at least ``least`` (an integral float such as 1e2 is taken, as
+    :func:`config_from_dict` takes it)."""
+    value = section[key]
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or value < least:
+        raise ValueError(f"{where}{key} must be an integer >= {least}, got {section[key]!r}")
     return value

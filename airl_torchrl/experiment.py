@@ -23,7 +23,7 @@ from airl_torchrl.agents import (
     make_agent,
     save_policy,
 )
-from airl_torchrl.config_check import check_keys, config_from_dict, flag
+from airl_torchrl.config_check import check_keys, config_from_dict, flag, integer
 from airl_torchrl.data import collect_demonstrations, save_demonstrations
 from torchrl.envs import EnvBase
 
@@ -254,14 +254,13 @@ def train_experts(cfg: Mapping) -> dict:
     cfg = validate_rl_config(cfg)
     env_id = cfg["env"]["id"]
     seeds = seeds_of(cfg)
-    n_best = int(cfg["experts"]["n_best"])
+    check_keys(cfg["experts"], ("n_best",), "experts")
+    n_best = integer(cfg["experts"], "n_best", 1, "experts.")
     if not 1 <= n_best <= len(seeds):
         raise ValueError(f"experts.n_best must be in [1, {len(seeds)}], got {n_best}")
     check_keys(cfg["demos"], ("n_trajectories", "subsample", "deterministic", "seed", "out"), "demos")
     for key, least in (("n_trajectories", 0), ("subsample", 1)):
-        value = cfg["demos"][key]
-        if isinstance(value, bool) or not isinstance(value, int) or value < least:
-            raise ValueError(f"demos.{key} must be an integer >= {least}, got {value!r}")
+        cfg["demos"][key] = integer(cfg["demos"], key, least, "demos.")
     flag(cfg["demos"], "deterministic", True, "demos.")
     run_dir = prepare_run_dir(cfg["run_dir"], flag(cfg, "overwrite", False),
                               flag(cfg, "resume", False))

@@ -428,7 +428,7 @@ class Trainer:
             self.evaluate()
             self.save()
         if self.eval_history:  # the bar's last line shows the final evaluation
-            bar.set_postfix(sps=f"{self.steps_per_second:.0f}",
-                            eval_return=f"{self.eval_history[-1]['return']:.2f}")
+            bar.set_postfix(sps=f"{self.steps_per_second:.0f}",  # close() prints it once
+                            eval_return=f"{self.eval_history[-1]['return']:.2f}", refresh=False)
         bar.close()
         return self.eval_history[-1]

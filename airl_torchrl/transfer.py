@@ -16,9 +16,9 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Mapping
 
-from airl_torchrl.agents import load_policy, save_policy
+from airl_torchrl.agents import agent_config_from_dict, load_policy, save_policy
 from airl_torchrl.artifacts import expert_path
-from airl_torchrl.config_check import flag
+from airl_torchrl.config_check import check_keys, flag
 from airl_torchrl.envs import make_env
 from airl_torchrl.evaluation import evaluate
 from airl_torchrl.imitation import (
@@ -42,9 +42,7 @@ TRANSFER_KEYS = {"env_id", "reward", "policy", "init", "mcp_train", "reset_gatin
 
 def check_transfer_config(cfg: dict) -> None:
     t = cfg["transfer"]
-    unknown = set(t) - TRANSFER_KEYS
-    if unknown:
-        raise ValueError(f"unknown transfer options {sorted(unknown)}; known: {sorted(TRANSFER_KEYS)}")
+    check_keys(t, TRANSFER_KEYS, "transfer")
     if t.get("init", "scratch") not in INITS:
         raise ValueError(f"transfer.init must be one of {INITS}, got {t.get('init')!r}")
     for key in ("random_start", "reset_gating"):
@@ -58,20 +56,29 @@ def check_transfer_config(cfg: dict) -> None:
                          "imitation policy too (transfer.policy=...)")
 
 
-def check_policy_fits_actor(policy_path, agent_cfg: Mapping) -> None:
+def _actor_shape(agent_cfg: Mapping) -> dict:
+    """What decides an actor's parameters: its kind, MCP's primitives and the widths."""
+    c = agent_config_from_dict(dict(agent_cfg))
+    return {"actor": c.actor, "mcp_primitives": c.mcp_primitives if c.actor == "mcp" else None,
+            "hidden": list(c.hidden)}
+
+
+def check_same_actor(trained: Mapping, transfer: Mapping, what: str) -> None:
     """transfer.init=imitation copies the imitation policy's weights into the transfer actor:
-    both must be the same kind of actor (Gaussian, or MCP with as many primitives)."""
+    both must be the same actor (Gaussian, or MCP with as many primitives, the same widths)."""
+    a, b = _actor_shape(trained), _actor_shape(transfer)
+    if a != b:
+        raise ValueError(f"{what} is an actor with {a}; the transfer stage's agent has {b}: "
+                         "set agent.actor / agent.mcp_primitives / agent.hidden (or their "
+                         "transfer.agent overrides) alike")
+
+
+def check_policy_fits_actor(policy_path, agent_cfg: Mapping) -> None:
+    """The saved imitation policy ``policy_path`` against the transfer stage's agent."""
     from airl_torchrl.io import load_checkpoint
 
-    saved = load_checkpoint(policy_path).get("agent_config", {})
-    shape = lambda c: (c.get("actor", "gaussian"), c.get("mcp_primitives", 8) if  # noqa: E731
-                       c.get("actor") == "mcp" else None, tuple(c.get("hidden", (256, 256))))
-    if shape(saved) != shape(agent_cfg):
-        raise ValueError(f"transfer.policy {policy_path} is an actor={shape(saved)[0]} policy "
-                         f"(mcp_primitives={shape(saved)[1]}, hidden={list(shape(saved)[2])}); "
-                         f"this run's agent has actor={shape(agent_cfg)[0]} (mcp_primitives="
-                         f"{shape(agent_cfg)[1]}, hidden={list(shape(agent_cfg)[2])}): set "
-                         "agent.actor / agent.mcp_primitives / agent.hidden as it was trained")
+    check_same_actor(load_checkpoint(policy_path).get("agent_config", {}), agent_cfg,
+                     f"transfer.policy {policy_path}")
 
 
 def imitation_stage(cfg: dict, seed: int, stage_dir: Path) -> tuple[Path, Path, dict]:
@@ -149,17 +156,24 @@ def run_transfer(cfg: Mapping) -> dict:
                                          validate_rl_config)
 
     cfg = to_dict(cfg)
-    validate_rl_config(cfg)  # all checks before the run folder is made and the imitation
-    check_transfer_config(cfg)  # stage spends its budget, the transfer stage's config too
+    t = cfg["transfer"]
+    # all checks before the run folder is made and the imitation stage spends its budget: the
+    # imitation stage's config (when it runs), the transfer stage's too
+    if t.get("reward"):
+        validate_rl_config(cfg)
+    else:
+        check_imitation_config(cfg)
+    check_transfer_config(cfg)
     validate_rl_config(stage_config(cfg))
     for key in ("reward", "policy", "start_policy"):
-        if cfg["transfer"].get(key):
-            require_file(cfg["transfer"][key], f"transfer.{key}")
-    if not cfg["transfer"].get("reward"):  # the imitation stage runs first
-        check_imitation_config(cfg)
-    if cfg["transfer"].get("init", "scratch") == "imitation" and cfg["transfer"].get("policy"):
-        check_policy_fits_actor(cfg["transfer"]["policy"], stage_config(cfg)["agent"])
-    t = cfg["transfer"]
+        if t.get(key):
+            require_file(t[key], f"transfer.{key}")
+    if t.get("init", "scratch") == "imitation":  # the imitation policy seeds the transfer actor
+        if t.get("policy"):
+            check_policy_fits_actor(t["policy"], stage_config(cfg)["agent"])
+        elif not t.get("reward"):  # this run's imitation stage trains it with cfg.agent
+            check_same_actor(cfg["agent"], stage_config(cfg)["agent"],
+                             "the imitation stage's policy (agent)")
     run_dir = prepare_run_dir(cfg["run_dir"], flag(cfg, "overwrite", False),
                               flag(cfg, "resume", False))
     target = t["env_id"]

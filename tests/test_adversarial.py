@@ -244,6 +244,21 @@ def test_bad_batches_are_refused_with_the_key_or_shape_named(actor):
         loss(TensorDict({"expert": weighted, "policy": good}, []))
 
 
+def test_rewards_read_only_what_they_score(actor):
+    """r_psi(s) and DAC's D(s, a) score an (s, a) batch; f - log pi needs s' and the flags."""
+    sa = transitions(S, A, S2, [False, True]).select("observation", "action")
+    loss = AIRLLoss(linear_airl(), actor)
+    torch.testing.assert_close(loss.reward(sa), torch.tensor([[g_hand(s)] for s in S]))
+    dac = DACLoss(DACDiscriminator(3, 2))
+    torch.testing.assert_close(dac.reward(sa), dac.reward(transitions(S, A, S2, [False, True])))
+    with pytest.raises(KeyError, match="next/observation"):
+        AIRLLoss(linear_airl(), actor, generator_reward="airl").reward(sa)
+    # DAC's loss without flags: its D(s, a) reads none
+    torch.manual_seed(3)
+    out = dac(TensorDict({"expert": sa, "policy": sa.clone()}, []))
+    assert torch.isfinite(out["loss_gradient_penalty"])
+
+
 def test_collector_shaped_batches_and_flat_flags_match_the_flat_batch(actor):
     """A [2, 4] batch is the same 8 transitions as a [8] one; [B] flags and weights are the
     same as [B, 1] ones (not broadcast to [B, B])."""

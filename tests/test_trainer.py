@@ -229,6 +229,17 @@ def test_config_sections_take_integral_floats_and_refuse_other_types():
         trainer_config({"progress": "yes"})
     with pytest.raises(ValueError, match=r"trainer\.checkpoint_every must be an integer or null"):
         trainer_config({"checkpoint_every": "often"})
+    # a ListConfig or an array holds a list option as well as a list does
+    from omegaconf import OmegaConf
+    import numpy as np
+    from airl_torchrl.agents import agent_config_from_dict
+    from airl_torchrl.config_check import integer
+
+    assert agent_config_from_dict(OmegaConf.create({"hidden": [64, 64]})).hidden == (64, 64)
+    assert list(agent_config_from_dict({"obs_loc": np.zeros(2), "obs_scale": np.ones(2)}).obs_loc) == [0, 0]
+    assert integer({"n": 1e2}, "n", 0) == 100
+    with pytest.raises(ValueError, match=r"demos\.n must be an integer >= 1, got 0.5"):
+        integer({"n": 0.5}, "n", 1, "demos.")
     # the dataclass' own value checks name the section too
     with pytest.raises(ValueError, match=r"^trainer\.buffer_size \(10\) must be at least"):
         trainer_config({"buffer_size": 10, "batch_size": 20})

@@ -77,7 +77,7 @@ def test_transfer_from_the_imitation_policy(tmp_path):
     mcp = make_agent(env, AgentConfig(hidden=(32, 32), actor="mcp", mcp_primitives=4))
     save_policy(tmp_path / "mcp.pt", mcp, "PointMazeLeft-v0", env)
     for overrides in ([], ["agent.actor=mcp", "agent.mcp_primitives=8"]):
-        with pytest.raises(ValueError, match="is an actor=mcp policy \\(mcp_primitives=4"):
+        with pytest.raises(ValueError, match="is an actor with \\{'actor': 'mcp', 'mcp_primitives': 4"):
             build_transfer_run(transfer_cfg(tmp_path, "transfer.init=imitation", *overrides), 0,
                                tmp_path / "v", reward_path("PointMazeLeft-v0"), tmp_path / "mcp.pt")
 

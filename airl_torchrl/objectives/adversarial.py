@@ -78,18 +78,25 @@ class AdversarialLoss(LossModule):
     def log_pi(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor | float:
         return 0.0
 
-    # the keys a batch must hold (DAC's score reads no next observation)
+    # what the score reads beside (s, a): AIRL's f reads s' and the terminal flag, DAC's D(s, a)
+    # neither (absent, they are taken as not terminal)
     uses_next_observation = True
+    uses_terminated = True
 
     def _entry(self, td: TensorDictBase, name: str) -> torch.Tensor | TensorDictBase:
         return key_entry(self, td, name)
 
-    def _unpack(self, td: TensorDictBase):
+    def _unpack(self, td: TensorDictBase, score: bool = True):
+        """(the discriminator's inputs, the terminal flags [..., 1]) of a batch; only (s, a)
+        are required unless ``score`` needs s' and the flags (AIRL's f)."""
         k = self.tensor_keys
         obs, act = self._entry(td, "observation"), self._entry(td, "action")
-        nobs = (self._entry(td, "next_observation") if self.uses_next_observation
+        nobs = (self._entry(td, "next_observation") if score and self.uses_next_observation
                 else td.get(k.next_observation, None))
-        terminated = self._entry(td, "terminated")
+        terminated = (self._entry(td, "terminated") if score and self.uses_terminated
+                      else td.get(k.terminated, None))
+        if terminated is None:
+            terminated = torch.zeros(*obs.shape[:-1], 1, dtype=torch.bool, device=obs.device)
         self._check_inputs(obs, act, nobs, terminated)
         if terminated.dim() == obs.dim() - 1:  # [B] flags as [B, 1]: a bare [B] would
             terminated = terminated.unsqueeze(-1)  # broadcast against the [B, 1] scores

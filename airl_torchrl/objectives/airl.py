@@ -134,7 +134,9 @@ class AIRLLoss(AdversarialLoss):
     @torch.no_grad()
     def reward(self, transitions: TensorDictBase) -> torch.Tensor:
         """The generator's reward for a batch of transitions (for ``LearnedReward``)."""
-        (obs, act, nobs), terminated = self._unpack(transitions)
+        # r_psi reads (s, a) only; f - log pi reads s' and the terminal flag too
+        (obs, act, nobs), terminated = self._unpack(transitions,
+                                                    score=self.generator_reward == "airl")
         if self.generator_reward == "reward_net":
             return self.discriminator.g(obs, act)
         return self.discriminator.score(obs, act, nobs, terminated) - self.log_pi(obs, act)

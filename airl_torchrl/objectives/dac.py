@@ -15,7 +15,7 @@ from airl_torchrl.objectives.adversarial import AdversarialLoss
 
 
 class DACLoss(AdversarialLoss):
-    uses_next_observation = False  # D(s, a)
+    uses_next_observation = uses_terminated = False  # D(s, a)
 
     def __init__(self, discriminator: DACDiscriminator, *, gp_weight: float = 10.0,
                  closed_form_gp: bool = True):
