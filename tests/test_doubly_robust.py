@@ -161,6 +161,12 @@ def test_td3_keeps_twin_critics_with_dr(env):
     assert out["pred_value"].shape[0] == 2 and "loss_q_hat" in out.keys()
 
 
+def test_the_critic_declares_its_networks(env, recwarn):
+    """TorchRL warns about networks a LossModule does not annotate; this one annotates all."""
+    linear_critic(env, "advantage")
+    assert not [w for w in recwarn if "annotations" in str(w.message)]
+
+
 def test_bad_dr_config():
     with pytest.raises(ValueError, match="doubly_robust must be one of"):
         AgentConfig(algorithm="td3", doubly_robust="triple")

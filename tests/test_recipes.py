@@ -76,6 +76,19 @@ def test_recipe_script_runs_under_hydra(tmp_path):
     assert (run / "demos" / "metadata.json").is_file()
 
 
+def test_experts_recipe_refuses_bad_sections_before_making_its_folder(tmp_path):
+    from airl_torchrl.experiment import train_experts
+
+    for override, says in (("+experts.n_bset=2", "unknown experts options ['n_bset']"),
+                           ("demos.n_trajectories=0.5", "demos.n_trajectories must be an integer >= 0"),
+                           ("demos.deterministic=null", "demos.deterministic must be true or false")):
+        cfg = compose("experts", [f"run_dir={tmp_path / 'run'}", override])
+        with pytest.raises(ValueError) as err:
+            train_experts(cfg)
+        assert says in str(err.value)
+        assert not (tmp_path / "run").exists()
+
+
 def test_quickstart_config_composes():
     cfg = compose("quickstart", [])
     assert cfg.env.id == "PointMazeLeft-v0" and cfg.transfer.env_id == "PointMazeRight-v0"
