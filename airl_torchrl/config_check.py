@@ -34,9 +34,9 @@ def _fits(value: Any, hint) -> bool:
         return isinstance(value, (int, float)) and not isinstance(value, bool)
     if hint is str:
         return isinstance(value, str)
-    if origin in (collections.abc.Sequence, list, tuple):  # a list, tuple, ListConfig, array
-        return (not isinstance(value, (str, bytes, collections.abc.Mapping))
-                and hasattr(value, "__len__") and hasattr(value, "__iter__"))  # entries: the dataclass' checks
+    if origin in (collections.abc.Sequence, list, tuple):  # list, tuple, ListConfig, array;
+        return (not isinstance(value, (str, bytes, collections.abc.Mapping))  # its entries:
+                and hasattr(value, "__len__") and hasattr(value, "__iter__"))  # the dataclass
     return True  # other annotations: the dataclass' own checks
 
 

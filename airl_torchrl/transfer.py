@@ -137,8 +137,10 @@ def build_transfer_run(cfg: dict, seed: int, run_dir: Path, reward_path, policy_
     if t.get("init", "scratch") == "imitation":
         if policy_path is None:
             raise ValueError("transfer.init=imitation needs an imitation policy (transfer.policy)")
-        check_policy_fits_actor(policy_path, asdict(p.agent_cfg))
-        agent.policy_eval.load_state_dict(load_policy(policy_path, p.eval_env).state_dict())
+        imitation = load_policy(policy_path, p.eval_env)
+        check_same_actor(imitation.metadata["agent_config"], asdict(p.agent_cfg),
+                         f"transfer.policy {policy_path}")
+        agent.policy_eval.load_state_dict(imitation.state_dict())
     if p.agent_cfg.actor == "mcp":
         if flag(t, "reset_gating", False, "transfer."):
             reset_gating(agent.policy_eval)

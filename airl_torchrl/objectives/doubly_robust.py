@@ -128,12 +128,11 @@ class DoublyRobustCritic(LossModule):
     @torch.no_grad()
     def augment(self, batch: TensorDictBase) -> TensorDictBase:
         """A copy of ``batch`` whose reward is r + C (the batch itself is not modified)."""
-        k = self.tensor_keys
+        r = key_entry(self, batch, "reward")
         c = self.control_variate(key_entry(self, batch, "observation"), key_entry(self, batch, "action"))
-        c = c.reshape(key_entry(self, batch, "reward").shape)  # [B] rewards stay [B]
         out = batch.copy()
         out.set("next", out.get("next").copy())
-        out.set(k.reward, batch.get(k.reward) + c)
+        out.set(self.tensor_keys.reward, r + c.reshape(r.shape))  # [B] rewards stay [B]
         return out
 
 
