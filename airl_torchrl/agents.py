@@ -2,17 +2,13 @@
 
 An :class:`OffPolicyAgent` holds a TorchRL loss, its optimizers (one per parameter group, each
 with its own update period: TD3's delayed actor), a :class:`~torchrl.objectives.SoftUpdate` for
-the target networks (its one-kernel form,
-:class:`~airl_torchrl.objectives.targets.ForeachSoftUpdate`), an exploration policy for data
-collection and a deterministic one for evaluation. :func:`make_agent` builds one from a
-config; every recipe uses it. With ``compile`` and the written-out gradients, an update is one
-graph: losses, gradients, Adam's step behind the divergence guard, targets
-(:mod:`airl_torchrl.optim`).
+the target networks, an exploration policy for data collection and a deterministic one for
+evaluation. :func:`make_agent` builds one from a config; every recipe uses it. With
+``compile`` the loss' forward and backward are one ``torch.compile``d graph.
 """
 from __future__ import annotations
 
-import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import torch
@@ -22,7 +18,7 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss, ValueEstimators
 
 from airl_torchrl.guard import check_all_finite, check_finite, norm_of, optimizer_params
-from airl_torchrl.guard import check_losses_and_grads, raise_unapplied
+from airl_torchrl.guard import check_losses_and_grads
 from airl_torchrl.modules.networks import (
     ObsNorm,
     layer_widths,
@@ -31,17 +27,9 @@ from airl_torchrl.modules.networks import (
     make_qvalue,
     make_tanh_gaussian_actor,
 )
-from airl_torchrl.objectives.targets import ForeachSoftUpdate
-from airl_torchrl.optim import adam_inputs, check_guardable, guarded_adam_step, guarded_lerp_
 from airl_torchrl.transforms.absorbing import has_absorbing_state
 
 ALGORITHMS = ("sac", "td3", "ddpg")
-
-
-def cpu_has_native_bf16() -> bool:
-    """Whether this CPU computes in bfloat16 natively (AVX512-BF16 or AMX tiles); elsewhere
-    torch emulates it and bf16 is much slower than fp32 (an AVX2-only AMD EPYC: ~20x)."""
-    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
 
 
 @dataclass
@@ -60,7 +48,7 @@ class AgentConfig:
     gamma: float = 0.99
     lr: float = 3e-4
     tau: float = 0.005
-    hidden: Sequence[int] = (256, 256)
+    hidden: tuple[int, ...] = (256, 256)
     activation: str = "relu"
     # SAC: fixed temperature (thesis: 0.2) or learned with target entropy -|A| ("auto") or a
     # given one; min_alpha floors the learned temperature (None: no floor)
@@ -72,12 +60,12 @@ class AgentConfig:
     # optional linear schedule of the target entropy: from target_entropy to target_entropy_final
     # between generator updates target_entropy_anneal = (begin, end) (None: constant)
     target_entropy_final: float | str | None = None
-    target_entropy_anneal: Sequence[int] | None = None
+    target_entropy_anneal: tuple[int, int] | None = None
     # optional linear schedule of the actor's and critics' learning rate: from lr to lr_final
     # between generator updates lr_anneal = (begin, end) (None: constant; e.g. to quiet the
     # generator once a frozen learned reward no longer moves)
     lr_final: float | None = None
-    lr_anneal: Sequence[int] | None = None
+    lr_anneal: tuple[int, int] | None = None
     # Every `actor_every` critic updates, one actor update (thesis' SAC in AIRL: 2). None: the
     # algorithm's own, TD3's delayed policy update of 2 [37], every update for SAC and DDPG
     actor_every: int | None = None
@@ -91,44 +79,35 @@ class AgentConfig:
     # (None: raw s; absorbing states pass unchanged). obs_norm="expert": the imitation recipes
     # set obs_loc / obs_scale to the expert demonstrations' state mean and std
     obs_norm: str | None = None
-    obs_loc: Sequence[float] | None = None
-    obs_scale: Sequence[float] | None = None
+    obs_loc: tuple[float, ...] | None = None
+    obs_scale: tuple[float, ...] | None = None
     # chapter 5: SAC's actor as a Multiplicative Compositional Policy ("gaussian" | "mcp")
     actor: str = "gaussian"
     mcp_primitives: int = 8
     mcp_composition: str = "precision"
     # chapter 4: doubly-robust critic target for DDPG/TD3 (None | "advantage" | "q_only")
     doubly_robust: str | None = None
-    dr_hidden: Sequence[int] = (400, 400, 300)
+    dr_hidden: tuple[int, ...] = (400, 400, 300)
     dr_v_hat_target: str = "q_hat"  # "q_hat": V_hat(s) <- Q_hat'(s, pi'(s)); "td": the thesis'
-    # speed (docs/performance.md): torch.compile the loss forward + backward (the first updates
-    # compile, ~20-60 s on a CPU; with backward="manual" the written-out update, which pays on a
-    # CPU); bfloat16 autocast of the losses with fp32 master weights (CPU AMX, GPU tensor
-    # cores); fused Adam kernels
+    # speed (docs/performance.md): torch.compile the loss' forward + backward (the first
+    # updates compile, ~20-60 s on a CPU); fused Adam kernels
     compile: bool = False
-    bf16: bool = False
     fused_optimizer: bool = True
-    # SAC's loss: "torchrl" (SACLoss) or "fast" (FastSACLoss: SACLoss' parameters and losses,
-    # a hand-written forward; Gaussian actor only, the MCP actor always uses SACLoss)
-    sac_loss: str = "torchrl"
-    # gradients of FastSACLoss: "autograd", or "manual" (derived by hand, no autograd graph;
-    # the same gradients to float rounding, docs/performance.md; other losses keep autograd);
-    # with bf16 the manual path runs the hidden layers in bfloat16 instead of autocasting
-    backward: str = "autograd"
+    # SAC's loss: "fast" (FastSACLoss: SACLoss' parameters, keys and losses, a hand-written
+    # forward; Gaussian actor only, the MCP actor always uses SACLoss) or "torchrl" (SACLoss)
+    sac_loss: str = "fast"
+
+    @property
+    def actor_period(self) -> int:
+        """Critic updates per actor update: ``actor_every``, or the algorithm's own (None)."""
+        if self.actor_every is not None:
+            return self.actor_every
+        return 2 if self.algorithm == "td3" else 1
 
     @property
     def uses_fast_sac_loss(self) -> bool:
         """SAC with the Gaussian actor and ``sac_loss='fast'`` (the MCP actor keeps SACLoss)."""
         return self.algorithm == "sac" and self.sac_loss == "fast" and self.actor == "gaussian"
-
-    @property
-    def uses_manual_backward(self) -> bool:
-        """``backward='manual'`` where it applies: FastSACLoss with relu / tanh networks and the
-        l2 critic loss (every other loss keeps autograd)."""
-        from airl_torchrl.objectives.sac_fast import MANUAL_ACTIVATIONS
-
-        return (self.backward == "manual" and self.uses_fast_sac_loss
-                and self.activation in MANUAL_ACTIVATIONS and self.loss_function == "l2")
 
     def _check_schedule(self, final_name: str, anneal_name: str) -> bool:
         """Check a (final value, anneal=(begin, end)) pair of options; True when it is set."""
@@ -153,12 +132,10 @@ class AgentConfig:
             raise ValueError(f"tau must be in (0, 1], got {self.tau}")
         if not self.alpha > 0:  # SAC's temperature, learned as log alpha
             raise ValueError(f"alpha must be positive (learn_alpha=false keeps it fixed), got {self.alpha}")
-        self.hidden = layer_widths("agent.hidden", self.hidden)
-        self.dr_hidden = layer_widths("agent.dr_hidden", self.dr_hidden)
-        if self.actor_every is None:
-            self.actor_every = 2 if self.algorithm == "td3" else 1
-        if self.actor_every < 1:
-            raise ValueError(f"actor_every must be >= 1, got {self.actor_every}")
+        self.hidden = layer_widths("hidden", self.hidden)
+        self.dr_hidden = layer_widths("dr_hidden", self.dr_hidden)
+        if self.actor_every is not None and self.actor_every < 1:
+            raise ValueError(f"actor_every must be null or >= 1, got {self.actor_every}")
         if self.target_entropy != "auto" and not isinstance(self.target_entropy, (int, float)):
             raise ValueError(f"target_entropy must be 'auto' or a number, got {self.target_entropy!r}")
         if self._check_schedule("target_entropy_final", "target_entropy_anneal"):
@@ -187,13 +164,6 @@ class AgentConfig:
                 raise ValueError(f"obs_scale must be positive, got {self.obs_scale}")
         if self.sac_loss not in ("torchrl", "fast"):
             raise ValueError(f"sac_loss must be 'torchrl' or 'fast', got {self.sac_loss!r}")
-        if self.backward not in ("autograd", "manual"):
-            raise ValueError(f"backward must be 'autograd' or 'manual', got {self.backward!r}")
-        if self.backward == "manual" and self.uses_fast_sac_loss and not self.uses_manual_backward:
-            # a default must not break a valid config: autograd, said once
-            warnings.warn(f"backward='manual' derives FastSACLoss' gradients for relu or tanh "
-                          f"networks and the l2 critic loss, not activation={self.activation!r}, "
-                          f"loss_function={self.loss_function!r}: autograd is used")
         if self.actor not in ("gaussian", "mcp"):
             raise ValueError(f"actor must be 'gaussian' or 'mcp', got {self.actor!r}")
         if self.actor == "mcp":
@@ -226,10 +196,6 @@ class OffPolicyAgent(nn.Module):
         self.target_updater = target_updater
         self.policy_explore = policy_explore
         self.policy_eval = policy_eval
-        # the same sampling without the actor's module stack, for direct stepping (FastSACLoss)
-        from airl_torchrl.objectives.sac_fast import FastSACExploration, FastSACLoss
-
-        self.fast_policy_explore = FastSACExploration(loss) if isinstance(loss, FastSACLoss) else None
         self.target_every = target_every
         self.config = config
         self.num_updates = 0
@@ -237,45 +203,16 @@ class OffPolicyAgent(nn.Module):
         self.target_entropy_schedule = target_entropy_schedule
         # the same for the learning rate of the actor and critic groups (not the temperature's)
         self.lr_schedule = lr_schedule
-        self.bf16 = bool(config is not None and config.bf16)
-        self._device_type = next(loss.parameters()).device.type
-        if self.bf16 and self._device_type == "cpu" and not cpu_has_native_bf16():
-            warnings.warn("agent.bf16=true on a CPU without AVX512-BF16 or AMX: bfloat16 is "
-                          "emulated there and the update runs ~20x slower than in fp32 "
-                          "(docs/performance_log.md, fourteenth session); leave bf16 off",
-                          RuntimeWarning, stacklevel=2)
-        # FastSACLoss derives its gradients by hand; every other loss uses autograd
-        self.manual_backward = bool(config is not None and config.uses_manual_backward)
         self._forward_backward = self._forward_backward_eager
-        self._guarded_update = None
         if config is not None and config.compile:
             # a fresh batch each call and static shapes: no recompiles after the first updates
             # (one graph per set of due loss keys, e.g. TD3's critic-only and critic+actor steps)
             self._forward_backward = torch.compile(self._forward_backward_eager, dynamic=False)
-            if self.manual_backward and critic_target_augmenter is None:
-                # no autograd in the graph: the guard, Adam and the targets go in it too
-                for g in self.groups:
-                    check_guardable(g.optimizer)
-                self._guarded_update = torch.compile(self._guarded_update_eager, dynamic=False)
 
     def _forward_backward_eager(self, batch: TensorDictBase, keys: tuple[str, ...]) -> TensorDictBase:
-        if self.manual_backward:  # FastSACLoss sets the gradients itself
-            return self.loss.forward_backward(batch, keys, torch.bfloat16 if self.bf16 else torch.float32)
-        with torch.autocast(self._device_type, dtype=torch.bfloat16, enabled=self.bf16):
-            losses = self.loss(batch)
+        losses = self.loss(batch)
         sum(losses[k] for k in keys).backward()
         return losses.detach()
-
-    def _guarded_update_eager(self, batch: TensorDictBase, keys: tuple[str, ...],
-                              groups: list[tuple], lrs: list[torch.Tensor],
-                              targets: list[torch.Tensor], sources: list[torch.Tensor]):
-        """The losses, their gradients, Adam's step of the due optimizers' ``groups`` and the
-        soft target update (``targets`` empty: not due), applied only if all is finite
-        (airl_torchrl.optim)."""
-        losses = self._forward_backward_eager(batch, keys)
-        ok = guarded_adam_step(groups, lrs, [losses[k] for k in keys])
-        guarded_lerp_(targets, sources, self.target_updater.tau, ok)
-        return losses, ok
 
     def update(self, batch: TensorDictBase) -> TensorDictBase:
         """One gradient step of every due parameter group on ``batch``; returns detached losses.
@@ -299,23 +236,15 @@ class OffPolicyAgent(nn.Module):
         keys = tuple(k for g in due for k in g.loss_keys)
         for g in self.groups:
             g.optimizer.zero_grad(set_to_none=True)
-        targets_due = self.num_updates % self.target_every == 0
-        if self._guarded_update is not None:  # one graph, one host sync
-            losses, ok = self._guarded_update(
-                batch, keys, *adam_inputs([g.optimizer for g in due]),
-                *(self.target_updater.pairs() if targets_due else ([], [])))
-            if not bool(ok):  # nothing was applied: name what is not finite
-                raise_unapplied({k: losses[k] for k in keys}, self._params_of(due), name, step)
-        else:
-            losses = self._forward_backward(batch, keys)
-            # one host sync for all losses and gradient norms, one for all parameters
-            check_losses_and_grads({k: losses[k] for k in keys}, self._params_of(due), name, step)
-            for g in due:
-                g.optimizer.step()
-            check_all_finite({f"parameter of {g.name}": norm_of(optimizer_params(g.optimizer))
-                              for g in due}, name, step, state_is_good=False)
-            if targets_due:
-                self.target_updater.step()
+        losses = self._forward_backward(batch, keys)
+        # one host sync for all losses and gradient norms, one for all parameters
+        check_losses_and_grads({k: losses[k] for k in keys}, self._params_of(due), name, step)
+        for g in due:
+            g.optimizer.step()
+        check_all_finite({f"parameter of {g.name}": norm_of(optimizer_params(g.optimizer))
+                          for g in due}, name, step, state_is_good=False)
+        if self.num_updates % self.target_every == 0:
+            self.target_updater.step()
         self.num_updates += 1
         return losses.update(aux) if aux is not None else losses
 
@@ -441,12 +370,12 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
         loss.target_entropy  # noqa: B018
         # SACLoss stacks its own copies of the Q parameters: optimise what the loss holds.
         groups = [OptimGroup("actor", adam(_params(loss.actor_network_params), lr=cfg.lr),
-                             ["loss_actor"], cfg.actor_every),
+                             ["loss_actor"], cfg.actor_period),
                   OptimGroup("critic", adam(_params(loss.qvalue_network_params), lr=cfg.lr),
                              ["loss_qvalue"])]
         if cfg.learn_alpha:
             groups.append(OptimGroup("alpha", adam([loss.log_alpha], lr=cfg.alpha_lr),
-                                     ["loss_alpha"], cfg.actor_every))
+                                     ["loss_alpha"], cfg.actor_period))
         policy_explore, target_every = actor, 1
     else:
         max_action = float(act_spec.space.high.abs().max())
@@ -456,18 +385,18 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
                            noise_clip=cfg.noise_clip * max_action,
                            loss_function=cfg.loss_function, delay_actor=True, delay_qvalue=True)
             critic_params, critic_key = loss.qvalue_network_params, "loss_qvalue"
-            target_every = cfg.actor_every  # TD3 updates targets with the delayed actor
+            target_every = cfg.actor_period  # TD3 updates targets with the delayed actor
         else:
             loss = DDPGLoss(actor, qvalue, loss_function=cfg.loss_function, delay_actor=True,
                             delay_value=True)
             critic_params, critic_key = loss.value_network_params, "loss_value"
             target_every = 1
         groups = [OptimGroup("actor", adam(_params(loss.actor_network_params), lr=cfg.lr),
-                             ["loss_actor"], cfg.actor_every),
+                             ["loss_actor"], cfg.actor_period),
                   OptimGroup("critic", adam(_params(critic_params), lr=cfg.lr), [critic_key])]
         policy_explore = make_gaussian_exploration(actor, act_spec, cfg.exploration_noise)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
-    updater = ForeachSoftUpdate(loss, tau=cfg.tau)
+    updater = SoftUpdate(loss, tau=cfg.tau)
     augmenter = None
     if cfg.doubly_robust is not None:
         from airl_torchrl.objectives.doubly_robust import (
@@ -503,9 +432,11 @@ def make_agent(env: EnvBase, cfg: AgentConfig, device: torch.device | str = "cpu
 
 
 def agent_config_from_dict(d: dict) -> AgentConfig:
-    from airl_torchrl.config_check import config_from_dict
+    """An ``AgentConfig`` from a saved config (a checkpoint's or a policy artifact's), checked
+    as the ``agent`` section of a recipe is."""
+    from airl_torchrl.configs import parse_config
 
-    return config_from_dict(AgentConfig, d, "agent")  # its checks make hidden, dr_hidden tuples
+    return parse_config(AgentConfig, d, "agent.")
 
 
 __all__ = ["AgentConfig", "OffPolicyAgent", "OptimGroup", "make_agent", "agent_config_from_dict",

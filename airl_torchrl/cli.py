@@ -4,6 +4,8 @@
     airl-torchrl experts [hydra overrides...]      train experts + collect demonstrations
     airl-torchrl imitate [--config-name dac] [overrides...]   off-policy AIRL (default) or DAC
     airl-torchrl transfer [overrides...]           imitation -> transfer with the learned reward
+    airl-torchrl doubly-robust [overrides...]      chapter 4: DDPG / TD3 with and without the DR critic
+    airl-torchrl imitate -m seeds=[0],[1],[2] ...  a hydra multirun (sweep) of any of those five
     airl-torchrl demos --env ID --expert PATH ...  collect demonstrations from saved experts
     airl-torchrl evaluate --env ID --policy PATH [--absorbing]   evaluate a saved policy
     airl-torchrl export-policy --checkpoint C --out P   a policy artifact from a checkpoint
@@ -44,50 +46,92 @@ def compose(config_name: str, overrides: list[str], needs: str | None = None):
     return cfg
 
 
-def _run_config(args, needs: str, run) -> dict | None:
-    """Compose the subcommand's config; print it (``--print-config``) or run it."""
+# subcommand -> (its default config, "module:entry" it runs, a section the config must have,
+# what it prints of the summary)
+RECIPES = {
+    "experts": ("experts", "airl_torchrl.experiment:train_experts", "experts",
+                ("env_id", "experts", "seeds")),
+    "imitate": ("off_policy_airl", "airl_torchrl.imitation:train_imitation", "discriminator",
+                ("env_id", "seeds")),
+    "transfer": ("transfer", "airl_torchrl.transfer:run_transfer", "transfer",
+                 ("source", "target", "expert_return_target", "seeds")),
+    "quickstart": ("quickstart", "airl_torchrl.quickstart:run_quickstart", "transfer", None),
+    "doubly-robust": ("doubly_robust", "airl_torchrl.experiment:train_variants", "variants",
+                      ("env_id", "variants")),
+}
+
+
+def _entry(target: str):
+    import importlib
+
+    module, name = target.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def hydra_main(config_name: str, run):
+    """``run`` as a hydra app over the package's configs (``@hydra.main``): what the recipes'
+    scripts are, and what ``airl-torchrl <command> -m ...`` runs. Called with a config it runs
+    on it directly; called bare it reads hydra's command line (``-m``: a multirun, after
+    checking that the chosen launcher's plugin is installed)."""
+    import hydra
+
+    @hydra.main(config_path=f"pkg://{CONFIG_MODULE}", config_name=config_name, version_base="1.3")
+    def app(cfg):
+        return run(cfg)
+
+    def main(cfg=None):
+        if cfg is None and any(a in ("-m", "--multirun") for a in sys.argv[1:]):
+            try:
+                check_launcher(sys.argv[1:])
+            except ValueError as err:
+                sys.exit(f"error: {err}")
+        return app(cfg)
+
+    return main
+
+
+# hydra/launcher choice -> the plugin it needs (module, package); all are in the sweeps extra
+LAUNCHER_PLUGINS = {
+    "local": ("hydra_plugins.hydra_joblib_launcher", "hydra-joblib-launcher"),  # the default
+    "joblib": ("hydra_plugins.hydra_joblib_launcher", "hydra-joblib-launcher"),
+    "slurm": ("hydra_plugins.hydra_submitit_launcher", "hydra-submitit-launcher"),
+    "submitit_slurm": ("hydra_plugins.hydra_submitit_launcher", "hydra-submitit-launcher"),
+    "submitit_local": ("hydra_plugins.hydra_submitit_launcher", "hydra-submitit-launcher"),
+}
+
+
+def check_launcher(overrides: list[str]) -> None:
+    """Raise ValueError naming what to install when the multirun launcher that ``overrides``
+    choose (``hydra/launcher=...``; default: ``local``, joblib's processes) is not installed."""
+    import importlib.util
+
+    choice = next((o.split("=", 1)[1] for o in overrides if o.startswith("hydra/launcher=")),
+                  "local")
+    module, package = LAUNCHER_PLUGINS.get(choice, (None, None))
+    if module is not None and importlib.util.find_spec(module) is None:
+        raise ValueError(f"a multirun (-m) with hydra/launcher={choice} needs {package}: "
+                         f"pip install \"airl-torchrl[sweeps]\"")
+
+
+def _recipe(args) -> int:
+    config, target, needs, shown = RECIPES[args.command]
+    run = _entry(target)
+    if args.multirun:  # hydra's own command line: the launcher runs one job per combination
+        name = args.config_name
+        check_launcher(args.overrides)
+        sys.argv = [f"airl-torchrl {args.command}", "-m", "--config-name", name, *args.overrides]
+        hydra_main(name, run)()
+        return 0
     cfg = compose(args.config_name, args.overrides, needs=needs)
     if args.print_config:
         from omegaconf import OmegaConf
 
         print(OmegaConf.to_yaml(cfg, resolve=True), end="")
-        return None
-    return run(cfg)
-
-
-def _experts(args) -> int:
-    from airl_torchrl.experiment import train_experts
-
-    summary = train_experts(compose(args.config_name, args.overrides))
-    print(json.dumps({k: summary[k] for k in ("env_id", "experts", "seeds")}, indent=2))
-    return 0
-
-
-def _imitate(args) -> int:
-    from airl_torchrl.imitation import train_imitation
-
-    summary = _run_config(args, "discriminator", train_imitation)
-    if summary is not None:
-        print(json.dumps({"env_id": summary["env_id"], "run_dir": summary["config"]["run_dir"],
-                          "seeds": summary["seeds"]}, indent=2))
-    return 0
-
-
-def _transfer(args) -> int:
-    from airl_torchrl.transfer import run_transfer
-
-    summary = _run_config(args, "transfer", run_transfer)
-    if summary is not None:
-        keys = ("source", "target", "expert_return_target", "seeds")
-        print(json.dumps({"run_dir": summary["config"]["run_dir"], **{k: summary[k] for k in keys}},
-                         indent=2))
-    return 0
-
-
-def _quickstart(args) -> int:
-    from airl_torchrl.quickstart import run_quickstart
-
-    _run_config(args, "transfer", run_quickstart)  # prints its own table
+        return 0
+    summary = run(cfg)
+    if shown is not None:
+        print(json.dumps({"run_dir": summary["config"]["run_dir"], **{k: summary[k] for k in shown}},
+                         indent=2, default=str))
     return 0
 
 
@@ -198,34 +242,40 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
 
-    e = sub.add_parser("experts", help="train experts for several seeds and collect demonstrations")
-    e.add_argument("--config-name", default="experts", help="config in airl_torchrl/configs")
-    e.add_argument("overrides", nargs="*", help="hydra overrides, e.g. env.id=Hopper-v5 seeds=[0,1]")
-    e.set_defaults(func=_experts)
-
-    for name, func, config, short, what in [
-            ("quickstart", _quickstart, "quickstart", "the main job: AIRL -> transfer, with a table and a plot",
+    for name, short, what in [
+            ("quickstart", "the main job: AIRL -> transfer, with a table and a plot",
              "Off-policy AIRL on PointMazeLeft-v0 from the shipped demonstrations, the learned "
              "reward transferred to PointMazeRight-v0 and SAC retrained with it; prints a "
              "results table and writes a plot into run_dir (smoke=true: a few hundred steps), "
              "as recipes/quickstart.py."),
-            ("imitate", _imitate, "off_policy_airl", "off-policy AIRL or DAC from demonstrations",
+            ("experts", "train experts for several seeds and collect demonstrations",
+             "An expert per seed (SAC, TD3 or DDPG), the best ones' demonstrations (thesis "
+             "3.3.1), as recipes/ch3_experts.py."),
+            ("imitate", "off-policy AIRL or DAC from demonstrations",
              "Off-policy AIRL (thesis chapter 3, Algorithm 1) or DAC (--config-name dac) from "
              "demonstrations, as recipes/ch3_off_policy_airl.py and recipes/ch3_dac.py."),
-            ("transfer", _transfer, "transfer", "transfer a learned reward to another env",
+            ("transfer", "transfer a learned reward to another env",
              "Off-policy AIRL on env.id (skipped when transfer.reward is given), then SAC or "
              "SAC-MCP on transfer.env_id with the learned reward (thesis chapter 5), as "
-             "recipes/ch5_transfer.py.")]:
+             "recipes/ch5_transfer.py."),
+            ("doubly-robust", "chapter 4: DDPG / TD3 with and without the doubly-robust critic",
+             "Every variant of the config's `variants` over every seed, as "
+             "recipes/ch4_doubly_robust.py.")]:
+        config = RECIPES[name][0]
         s = sub.add_parser(name, help=short, description=what,
                            epilog=f"Every value of airl_torchrl/configs/{config}.yaml can be "
                                   "overridden, e.g. env.id=PointMazeLeft-v0 seeds=[0,1,2] "
-                                  "trainer.total_steps=40000 run_dir=runs/mine; see --print-config.")
+                                  "trainer.total_steps=40000 run_dir=runs/mine; see --print-config. "
+                                  "With -m, comma-separated values sweep (seeds=[0],[1]) through "
+                                  "hydra's launcher (local processes; hydra/launcher=slurm).")
         s.add_argument("--config-name", default=config,
                        help=f"config in airl_torchrl/configs (default: {config})")
         s.add_argument("--print-config", action="store_true",
                        help="print the composed config and exit without training")
+        s.add_argument("-m", "--multirun", action="store_true",
+                       help="a hydra multirun: one job per combination of the swept values")
         s.add_argument("overrides", nargs="*", help="hydra overrides KEY=VALUE")
-        s.set_defaults(func=func)
+        s.set_defaults(func=_recipe)
 
     d = sub.add_parser("demos", help="collect a demonstration dataset from saved expert policies")
     d.add_argument("--env", required=True)
@@ -288,10 +338,17 @@ def input_errors() -> tuple[type[BaseException], ...]:
 
 
 def one_line(err: BaseException) -> str:
-    from hydra.errors import OverrideParseException
+    from hydra.errors import ConfigCompositionException, OverrideParseException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from airl_torchrl.configs import config_error
 
     if isinstance(err, OverrideParseException):
         return f"bad override {err.override!r}: {one_line(Exception(err.message))}"
+    if isinstance(err, ConfigCompositionException) and err.__cause__ is not None:
+        return f"{one_line(Exception(str(err)))}: {one_line(err.__cause__)}"  # what was wrong
+    if isinstance(err, OmegaConfBaseException):
+        return config_error(err)
     lines = [ln.strip() for ln in str(err).splitlines()
              if ln.strip() and not ln.strip().startswith("See https://hydra.cc")]
     return " ".join(lines) or type(err).__name__

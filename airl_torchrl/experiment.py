@@ -1,35 +1,31 @@
-"""Building blocks that recipes compose: an RL run from a config, experts and demonstrations.
+"""Building blocks that recipes compose: an RL run from a config, the seed loop, experts and
+demonstrations.
 
-Configs are nested mappings (hydra's DictConfig or plain dicts) with the sections ``env``,
-``agent``, ``trainer``, ``logger`` (see ``airl_torchrl/configs/*.yaml``).
+A recipe's config is parsed once, at its entry (:func:`airl_torchrl.configs.parse_config`),
+into the dataclasses of :mod:`airl_torchrl.configs` (sections ``env``, ``agent``,
+``trainer``, ``logger``, ...); the builders here take those.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import shlex
 import shutil
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable
 
 import torch
 
-from airl_torchrl.agents import (
-    AgentConfig,
-    OffPolicyAgent,
-    agent_config_from_dict,
-    load_policy,
-    make_agent,
-    save_policy,
-)
-from airl_torchrl.config_check import check_keys, config_from_dict, flag, integer
-from airl_torchrl.data import collect_demonstrations, save_demonstrations
 from torchrl.envs import EnvBase
 
-from airl_torchrl.envs import check_env_id, make_env
+from airl_torchrl.agents import AgentConfig, OffPolicyAgent, load_policy, make_agent, save_policy
+from airl_torchrl.configs import ExpertsRunConfig, RunConfig, VariantsRunConfig, as_dict, parse_config
+from airl_torchrl.data import collect_demonstrations, make_replay_buffer, save_demonstrations
+from airl_torchrl.envs import make_env
 from airl_torchrl.logger import RunLogger
-from airl_torchrl.trainer import Trainer, TrainerConfig, make_replay_buffer, seed_everything
+from airl_torchrl.trainer import Trainer, TrainerConfig, seed_everything
 
 
 def to_dict(cfg: Any) -> dict:
@@ -60,14 +56,12 @@ def job_config(cfg: Any) -> Any:
     if any(o.lstrip("+~").split("=", 1)[0] == "run_dir" for o in hydra_cfg.overrides.task):
         raise ValueError("in a multirun (-m) each job's run_dir is its folder under "
                          "hydra.sweep.dir: pass hydra.sweep.dir=... instead of run_dir=...")
+    if dataclasses.is_dataclass(cfg):
+        return dataclasses.replace(cfg, run_dir=hydra_cfg.runtime.output_dir)
     return {**to_dict(cfg), "run_dir": hydra_cfg.runtime.output_dir}
 
 
 RUN_MARKERS = ("summary.json", "checkpoint.pt", "eval.csv", "metadata.json")
-
-
-def trainer_config(d: Mapping) -> TrainerConfig:
-    return config_from_dict(TrainerConfig, d, "trainer")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -121,61 +115,6 @@ def prepare_run_dir(run_dir: str | Path, overwrite: bool, resume: bool = False) 
     return run_dir
 
 
-def seeds_of(cfg: Mapping) -> list[int]:
-    """``cfg.seeds`` as a list of ints (one integer is one seed)."""
-    given = cfg.get("seeds", [0])
-    seeds = [given] if isinstance(given, (int, str)) else given
-
-    def integer(s):
-        if isinstance(s, bool) or (isinstance(s, float) and not s.is_integer()):
-            raise ValueError
-        return int(s)
-
-    try:
-        seeds = [integer(s) for s in seeds]
-    except (TypeError, ValueError):
-        raise ValueError(f"seeds must be a list of integers, e.g. seeds=[0,1,2]; got {given!r}") from None
-    if not seeds:
-        raise ValueError("seeds must list at least one seed, e.g. seeds=[0]")
-    return seeds
-
-
-def check_device(device) -> None:
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError):
-        raise ValueError(f"env.device must be a torch device such as cpu or cuda, got {device!r}") from None
-    if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError(f"env.device={device}, but torch.cuda.is_available() is False on this "
-                             "machine (no GPU, or a CPU build of torch); use env.device=cpu")
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise ValueError(f"env.device={device}, but this machine has "
-                             f"{torch.cuda.device_count()} CUDA device(s)")
-    if dev.type == "mps" and not torch.backends.mps.is_available():
-        raise ValueError(f"env.device={device}, but torch.backends.mps.is_available() is False")
-
-
-def validate_rl_config(cfg: Mapping) -> dict:
-    """Check the env id, device, seeds, threads, agent and trainer sections before anything
-    runs (clear errors)."""
-    cfg = to_dict(cfg)
-    check_env_id(cfg["env"]["id"])
-    check_device(cfg["env"].get("device", "cpu"))
-    seeds_of(cfg)
-    for key in ("resume", "overwrite"):
-        flag(cfg, key, False)
-    check_keys(cfg["env"], ("id", "device"), "env")
-    check_keys(cfg.get("logger"), ("wandb", "project", "group"), "logger")
-    flag(cfg.get("logger") or {}, "wandb", True, "logger.")
-    threads = cfg.get("threads", 1)
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"threads must be a positive integer (torch's intra-op threads), got {threads!r}")
-    agent_config_from_dict(cfg["agent"])
-    trainer_config(cfg["trainer"])
-    return cfg
-
-
 @dataclass
 class RunParts:
     """What every training run is made of (the recipes add losses and phases)."""
@@ -190,37 +129,39 @@ class RunParts:
 
     def replay_buffer(self):
         c = self.trainer_cfg
-        return make_replay_buffer(c.buffer_size, c.batch_size, self.env.device, c.buffer)
+        return make_replay_buffer(c.buffer_size, c.batch_size, self.env.device)
 
     def checkpoint_meta(self, seed: int) -> dict:
         return {"env_id": self.env_id, "seed": seed, "agent_config": asdict(self.agent_cfg)}
 
 
-def build_run_parts(cfg: Mapping, seed: int, run_dir: str | Path,
-                    env_transforms: Callable[[], list] = list,
-                    eval_env_transforms: Callable[[], list] | None = None) -> RunParts:
-    """Seeded train/eval envs (``env_transforms()`` appended to the train env and, unless
-    ``eval_env_transforms`` is given, to the eval env), agent and logger."""
-    cfg = validate_rl_config(cfg)
-    env_id, device = cfg["env"]["id"], cfg["env"].get("device", "cpu")
-    agent_cfg = agent_config_from_dict(cfg["agent"])
-    tcfg = trainer_config(cfg["trainer"])
-    torch.set_num_threads(int(cfg.get("threads", 1)))
+EnvTransforms = Callable[[int], list]  # env i -> its transforms (i = 0 for one env)
+
+
+def build_run_parts(cfg: RunConfig, seed: int, run_dir: str | Path,
+                    env_transforms: EnvTransforms = lambda i: [],
+                    eval_env_transforms: EnvTransforms | None = None) -> RunParts:
+    """Seeded train and eval envs, agent and logger. The train env gets ``env_transforms(i)``
+    (``env.num_envs`` envs: a batched env, env i with its own); the eval env, one env, gets
+    ``eval_env_transforms(0)`` (default: ``env_transforms(0)``). The agent is sized by the eval
+    env, which reads the same observations as each train env."""
+    cfg = parse_config(RunConfig, cfg)
+    env_cfg = cfg.env
+    torch.set_num_threads(cfg.threads)
     seed_everything(seed)
-    env = make_env(env_id, seed=seed, device=device, transforms=env_transforms())
-    eval_env = make_env(env_id, seed=seed + 10_000, device=device,
-                        transforms=(eval_env_transforms or env_transforms)())
-    agent = make_agent(env, agent_cfg, device=device)
-    log_cfg = cfg.get("logger", {})
-    logger = RunLogger(run_dir, config={**cfg, "seed": seed, "command": command_line()},
-                       use_wandb=flag(log_cfg, "wandb", True, "logger."),
-                       project=log_cfg.get("project", "airl_torchrl"),
+    env = make_env(env_cfg.id, seed=seed, device=env_cfg.device, transforms=env_transforms,
+                   num_envs=env_cfg.num_envs, batched=env_cfg.batched)
+    eval_env = make_env(env_cfg.id, seed=seed + 10_000, device=env_cfg.device,
+                        transforms=eval_env_transforms or env_transforms)
+    agent = make_agent(eval_env, cfg.agent, device=env_cfg.device)
+    logger = RunLogger(run_dir, config={**as_dict(cfg), "seed": seed, "command": command_line()},
+                       use_wandb=cfg.logger.wandb, project=cfg.logger.project,
                        name=f"{Path(run_dir).parent.name}-{Path(run_dir).name}",
-                       group=log_cfg.get("group"))
-    return RunParts(env_id, env, eval_env, agent, agent_cfg, tcfg, logger)
+                       group=cfg.logger.group)
+    return RunParts(env_cfg.id, env, eval_env, agent, cfg.agent, cfg.trainer, logger)
 
 
-def build_rl_run(cfg: Mapping, seed: int, run_dir: str | Path, **trainer_kwargs) -> Trainer:
+def build_rl_run(cfg: RunConfig, seed: int, run_dir: str | Path, **trainer_kwargs) -> Trainer:
     """Env, eval env, agent, logger and trainer for one seed of an RL run."""
     p = build_run_parts(cfg, seed, run_dir)
     return Trainer(p.trainer_cfg, p.env, p.eval_env, p.agent, run_dir, logger=p.logger,
@@ -228,79 +169,77 @@ def build_rl_run(cfg: Mapping, seed: int, run_dir: str | Path, **trainer_kwargs)
                    **trainer_kwargs)
 
 
-def train_seeds(cfg: Mapping, run_dir: Path, tag: str = "rl", save_policies: bool = False) -> list[dict]:
+def run_seeds(cfg: RunConfig, run_dir: Path, one_seed: Callable[[int, Path], dict],
+              tag: str, what: str | None = None) -> list[dict]:
+    """The seed loop of every recipe: ``one_seed(seed, run_dir / f"seed_{seed}")`` for each of
+    ``cfg.seeds``, in order; returns its rows, each with its seed. A row's ``line`` is printed
+    as ``[tag] <what, default env.id> seed <k>: <line>``, and left out of the row."""
+    rows = []
+    for seed in cfg.seeds:
+        row = {"seed": seed, **one_seed(seed, run_dir / f"seed_{seed}")}
+        print(f"[{tag}] {what or cfg.env.id} seed {seed}: {row.pop('line')}")
+        rows.append(row)
+    return rows
+
+
+def fit(trainer: Trainer, resume: bool) -> dict:
+    """Train (continuing from the run folder's checkpoint when ``resume``), then close the
+    trainer's envs (a batched env's workers) and logger, also on an error or Ctrl-C."""
+    try:
+        return trainer.fit(resume=resume)
+    finally:
+        trainer.close()
+
+
+def train_seeds(cfg: RunConfig, run_dir: Path, tag: str = "rl", save_policies: bool = False) -> list[dict]:
     """Train one RL run per seed of ``cfg`` into ``run_dir/seed_<k>``; returns a result each."""
-    env_id = cfg["env"]["id"]
-    results = []
-    for seed in seeds_of(cfg):
-        trainer = build_rl_run(cfg, seed, run_dir / f"seed_{seed}")
-        final = trainer.fit(resume=flag(cfg, "resume", False))
+    env_id = cfg.env.id
+
+    def one_seed(seed: int, seed_dir: Path) -> dict:
+        trainer = build_rl_run(cfg, seed, seed_dir)
+        final = fit(trainer, cfg.resume)
         if save_policies:
-            save_policy(run_dir / f"seed_{seed}" / "expert.pt", trainer.agent, env_id, trainer.env,
+            save_policy(seed_dir / "expert.pt", trainer.agent, env_id, trainer.eval_env,
                         seed=seed, eval_return=final["return"], env_steps=trainer.env_steps,
                         command=command_line())
-        results.append({"seed": seed, "return": final["return"], "return_std": final["return_std"],
-                        "env_steps": trainer.env_steps, "steps_per_second": trainer.steps_per_second,
-                        "best_return": max(e["return"] for e in trainer.eval_history)})
-        trainer.logger.close()
-        print(f"[{tag}] {env_id} seed {seed}: final eval return {final['return']:.2f} "
-              f"({trainer.progress_note()})")
-    return results
+        return {"return": final["return"], "return_std": final["return_std"],
+                "env_steps": trainer.env_steps, "steps_per_second": trainer.steps_per_second,
+                "best_return": max(e["return"] for e in trainer.eval_history),
+                "line": f"final eval return {final['return']:.2f} ({trainer.progress_note()})"}
+
+    return run_seeds(cfg, run_dir, one_seed, tag)
 
 
-def train_experts(cfg: Mapping) -> dict:
+def train_experts(cfg) -> dict:
     """Train an expert per seed, pick the ``n_best`` by final evaluation return, roll out the
     demonstration set from them and write ``summary.json``. Returns the summary."""
-    cfg = validate_rl_config(cfg)
-    env_id = cfg["env"]["id"]
-    seeds = seeds_of(cfg)
-    check_keys(cfg["experts"], ("n_best",), "experts")
-    n_best = integer(cfg["experts"], "n_best", 1, "experts.")
-    if not 1 <= n_best <= len(seeds):
-        raise ValueError(f"experts.n_best must be in [1, {len(seeds)}], got {n_best}")
-    check_keys(cfg["demos"], ("n_trajectories", "subsample", "deterministic", "seed", "out"), "demos")
-    for key, least in (("n_trajectories", 0), ("subsample", 1)):
-        cfg["demos"][key] = integer(cfg["demos"], key, least, "demos.")
-    flag(cfg["demos"], "deterministic", True, "demos.")
-    run_dir = prepare_run_dir(cfg["run_dir"], flag(cfg, "overwrite", False),
-                              flag(cfg, "resume", False))
+    cfg = parse_config(ExpertsRunConfig, job_config(cfg))
+    env_id = cfg.env.id
+    run_dir = prepare_run_dir(cfg.run_dir, cfg.overwrite, cfg.resume)
     results = train_seeds(cfg, run_dir, tag="experts", save_policies=True)
-    best = sorted(results, key=lambda r: r["return"], reverse=True)[:n_best]
+    best = sorted(results, key=lambda r: r["return"], reverse=True)[:cfg.experts.n_best]
     summary = {"env_id": env_id, "seeds": results, "experts": [r["seed"] for r in best],
-               "command": command_line(), "config": cfg}
-    dcfg = cfg["demos"]
-    if int(dcfg["n_trajectories"]) > 0:
+               "command": command_line(), "config": as_dict(cfg)}
+    d = cfg.demos
+    if d.n_trajectories > 0:
         summary["demos"] = make_demonstrations(
             env_id, [run_dir / f"seed_{r['seed']}" / "expert.pt" for r in best],
-            out=dcfg.get("out") or run_dir / "demos", n_trajectories=int(dcfg["n_trajectories"]),
-            subsample=int(dcfg["subsample"]), deterministic=flag(dcfg, "deterministic", True, "demos."),
-            seed=int(dcfg.get("seed", 12345)),
-            overwrite=flag(cfg, "overwrite", False) or flag(cfg, "resume", False))
+            out=d.out or run_dir / "demos", n_trajectories=d.n_trajectories,
+            subsample=d.subsample, deterministic=d.deterministic, seed=d.seed,
+            overwrite=cfg.overwrite or cfg.resume)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 
 
-def train_variants(cfg: Mapping) -> dict:
-    """Chapter 4: each of ``cfg.variants`` (a name -> agent overrides mapping) over all seeds,
-    into ``run_dir/<name>/seed_<k>``; writes ``summary.json``."""
-    cfg = to_dict(cfg)
-    variants = cfg.pop("variants")
-    only = cfg.pop("only", None)  # run a subset: only=[td3,dr_td3_q_only]
-    if only:
-        unknown = set(only) - set(variants)
-        if unknown:
-            raise ValueError(f"only= names unknown variants {sorted(unknown)}; "
-                             f"known: {sorted(variants)}")
-        variants = {name: variants[name] for name in only}
-    configs = {name: {**cfg, "agent": {**cfg["agent"], **(over or {})}}
-               for name, over in variants.items()}
-    for c in configs.values():
-        validate_rl_config(c)  # all variants checked before the run folder is made
-    run_dir = prepare_run_dir(cfg["run_dir"], flag(cfg, "overwrite", False),
-                              flag(cfg, "resume", False))
-    summary = {"env_id": cfg["env"]["id"], "command": command_line(), "config": cfg,
+def train_variants(cfg) -> dict:
+    """Chapter 4: each of ``cfg.variants`` (a name -> agent overrides mapping; ``only``: a
+    subset) over all seeds, into ``run_dir/<name>/seed_<k>``; writes ``summary.json``."""
+    cfg = parse_config(VariantsRunConfig, job_config(cfg))
+    runs = cfg.variant_runs()  # every variant checked before the run folder is made
+    run_dir = prepare_run_dir(cfg.run_dir, cfg.overwrite, cfg.resume)
+    summary = {"env_id": cfg.env.id, "command": command_line(), "config": as_dict(cfg),
                "variants": {name: train_seeds(c, run_dir / name, tag=name)
-                            for name, c in configs.items()}}
+                            for name, c in runs.items()}}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 

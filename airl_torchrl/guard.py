@@ -70,12 +70,3 @@ def check_losses_and_grads(losses: Mapping[str, torch.Tensor],
     check before an optimizer step)."""
     check_all_finite({**losses, **{f"gradient norm of {name}": grad_norm(params)
                                    for name, params in params_of.items()}}, module, update)
-
-
-def raise_unapplied(losses: Mapping[str, torch.Tensor],
-                    params_of: Mapping[str, Sequence[torch.Tensor]], module: str,
-                    update: int) -> None:
-    """After a guarded step that applied nothing (airl_torchrl.optim): raise naming the first
-    non-finite loss or gradient, else the new parameters. The state is still good."""
-    check_losses_and_grads(losses, params_of, module, update)
-    raise DivergenceError(f"parameter of {'/'.join(params_of)} after the step", module, update)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Mapping
 
 SMOKE = {"warmup_steps": 200, "total_steps": 400, "eval_every": 200, "eval_episodes": 2,
          "log_every": 200}
@@ -34,34 +33,39 @@ def results_table(summary: dict) -> str:
     return "\n".join(rows)
 
 
-def run_quickstart(cfg: Mapping) -> dict:
+def run_quickstart(cfg) -> dict:
+    import dataclasses
+
     from airl_torchrl.agents import load_policy
     from airl_torchrl.artifacts import expert_path
+    from airl_torchrl.configs import QuickstartRunConfig, TransferRunConfig, parse_config
     from airl_torchrl.envs import make_env
     from airl_torchrl.evaluation import evaluate
-    from airl_torchrl.experiment import to_dict
+    from airl_torchrl.experiment import job_config
     from airl_torchrl.plotting import plot_curves
     from airl_torchrl.transfer import run_transfer
 
-    cfg = to_dict(cfg)
-    if cfg["transfer"].get("reward"):
+    cfg = parse_config(QuickstartRunConfig, job_config(cfg))
+    if cfg.transfer.reward:
         raise ValueError("the quickstart learns its own reward; to transfer a given reward.pt use "
                          "recipes/ch5_transfer.py transfer.reward=...")
-    if cfg.pop("smoke", False):
-        cfg["trainer"] = {**cfg["trainer"], **SMOKE}
-        cfg["transfer"]["trainer"] = {**(cfg["transfer"].get("trainer") or {}),
-                                      "warmup_steps": SMOKE["warmup_steps"],
-                                      "total_steps": SMOKE["total_steps"]}
+    if cfg.smoke:
+        stage = {"warmup_steps": SMOKE["warmup_steps"], "total_steps": SMOKE["total_steps"]}
+        cfg = dataclasses.replace(
+            cfg, trainer=dataclasses.replace(cfg.trainer, **SMOKE),
+            transfer=dataclasses.replace(cfg.transfer, trainer={**cfg.transfer.trainer, **stage}))
+    fields = {f.name for f in dataclasses.fields(TransferRunConfig)}
+    cfg = TransferRunConfig(**{k: getattr(cfg, k) for k in fields})
     t0 = time.perf_counter()
     summary = run_transfer(cfg)
     src = summary["source"]
     try:
         env = make_env(src, seed=0)
         summary["expert_return_source"] = evaluate(env, load_policy(expert_path(src), env),
-                                                   int(cfg["trainer"]["eval_episodes"]))["return"]
+                                                   cfg.trainer.eval_episodes)["return"]
     except FileNotFoundError:  # no shipped expert for this source env: no row for it
         summary["expert_return_source"] = None
-    run_dir = Path(cfg["run_dir"])
+    run_dir = Path(cfg.run_dir)
     table = results_table(summary)
     seeds = [r["seed"] for r in summary["seeds"]]
     plot = plot_curves(

@@ -1,9 +1,8 @@
 """The one training loop of the project.
 
-Collect with a TorchRL :class:`~torchrl.collectors.Collector` or, with ``collector="direct"``,
-by stepping the env in the loop (random actions during warm-up), or, with ``collector="lean"``,
-by stepping the gymnasium env beneath it with make_env's transforms written out (the same
-transitions; :mod:`airl_torchrl.envs.lean`), store in a TorchRL replay buffer, and run the *update phases*: callables that sample and update
+Collect with a TorchRL :class:`~torchrl.collectors.Collector` (random actions during warm-up;
+a batched env gives ``frames_per_batch`` transitions from all its envs at once), store in a
+TorchRL replay buffer, and run the *update phases*: callables that sample and update
 (SAC's update by default; AIRL/DAC put a discriminator phase before it). Two schedules:
 
 - ``step``: after each env step, every phase runs ``utd_ratio`` times (DAC's per-step schedule);
@@ -27,16 +26,14 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
-from tensordict import NestedKey, TensorDictBase, unravel_key
+from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from airl_torchrl.agents import OffPolicyAgent
-from airl_torchrl.data.lean_buffer import BUFFERS, make_replay_buffer  # noqa: F401 (re-exported)
-from airl_torchrl.envs.lean import LeanStepper, LeanUnsupported
+from airl_torchrl.data.replay import make_replay_buffer
 from airl_torchrl.evaluation import evaluate
 from airl_torchrl.guard import DivergenceError
 from airl_torchrl.io import load_latest_checkpoint, save_checkpoint
@@ -46,8 +43,6 @@ from airl_torchrl.transforms.absorbing import AbsorbingState
 ABSORBING_COUNT = AbsorbingState.COUNT_KEY
 
 SCHEDULES = ("step", "episode")
-COLLECTORS = ("torchrl", "direct", "lean")
-STORES = ("all", "update_keys")
 
 
 @dataclass
@@ -62,26 +57,16 @@ class TrainerConfig:
     eval_episodes: int = 10
     checkpoint_every: int | None = None  # None: with each evaluation
     log_every: int = 1_000
-    frames_per_batch: int = 1
-    # "torchrl": a TorchRL Collector; "direct": step the env in this loop (same transitions, no
-    # per-step collector overhead); "lean": step the gymnasium env beneath a make_env env, its
-    # transforms written out (same transitions again, no TorchRL env overhead; other envs are
-    # stepped as "direct", with a warning). docs/performance.md
-    collector: str = "torchrl"
-    # what the replay buffer keeps of each transition: "all" its keys, or "update_keys" only those
-    # the update phases read (the losses' in_keys): fewer leaves to write and to sample
-    store: str = "all"
-    # "torchrl": TorchRL's TensorDictReplayBuffer; "lean": its subclass LeanReplayBuffer, whose
-    # one-transition add and uniform sample skip TorchRL's per-call layers (the same storage,
-    # state and draws; airl_torchrl.data.lean_buffer)
-    buffer: str = "torchrl"
+    # transitions per collector batch (None: one per env, i.e. env.num_envs); updates follow
+    # each batch, utd_ratio per transition
+    frames_per_batch: int | None = None
     progress: bool = True
     save_buffer: bool = True  # checkpoints carry the replay buffer, so a run can resume
     eval_critic: bool = False  # also log the critic's error against Monte-Carlo returns
 
     def __post_init__(self):
         for name in ("total_steps", "batch_size", "buffer_size", "eval_every", "eval_episodes",
-                     "log_every", "frames_per_batch"):
+                     "log_every"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v > 0):
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
@@ -95,15 +80,10 @@ class TrainerConfig:
                           f"({self.total_steps}): the run takes random steps only, no update")
         if not self.utd_ratio > 0:
             raise ValueError(f"utd_ratio must be positive, got {self.utd_ratio}")
-        if self.collector not in COLLECTORS:
-            raise ValueError(f"collector must be one of {COLLECTORS}, got {self.collector!r}")
-        if self.collector in ("direct", "lean") and self.frames_per_batch != 1:
-            raise ValueError(f"collector={self.collector!r} steps one frame at a time "
-                             "(frames_per_batch=1)")
-        if self.store not in STORES:
-            raise ValueError(f"store must be one of {STORES}, got {self.store!r}")
-        if self.buffer not in BUFFERS:
-            raise ValueError(f"buffer must be one of {BUFFERS}, got {self.buffer!r}")
+        if self.frames_per_batch is not None and not (isinstance(self.frames_per_batch, int)
+                                                      and self.frames_per_batch > 0):
+            raise ValueError(f"frames_per_batch must be null or a positive integer, "
+                             f"got {self.frames_per_batch!r}")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.checkpoint_every is not None and self.checkpoint_every <= 0:
@@ -139,37 +119,6 @@ def set_rng_state(state: dict) -> None:
 Phase = Callable[[], "TensorDictBase | None"]  # None: the phase did nothing this call
 
 
-class DirectStepper:
-    """What the Collector yields with ``frames_per_batch=1`` (one transition per iteration,
-    random actions for the first ``random_frames``, the policy in RANDOM exploration mode after),
-    stepping the env in the caller's loop: no per-step collector bookkeeping. Transitions hold
-    the env's keys and the action (not the policy's intermediate outputs such as loc/scale);
-    each is unbatched (batch size ``[]``, where the Collector's has ``[1]``)."""
-
-    def __init__(self, env: EnvBase, policy: Callable, total_frames: int, random_frames: int = 0):
-        if tuple(env.batch_size):
-            raise ValueError(f"collector='direct' or 'lean' steps one unbatched env; this env has "
-                             f"batch size {tuple(env.batch_size)} (use collector='torchrl')")
-        self.env, self.policy = env, policy
-        self.total_frames, self.random_frames = total_frames, random_frames
-        self.keys = list(env.fake_tensordict().keys(True, True))
-
-    def __iter__(self):
-        td = self.env.reset()
-        for frame in range(self.total_frames):
-            # contexts only around the step: a generator must not hold them across its yield
-            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-                td = self.env.rand_action(td) if frame < self.random_frames else self.policy(td)
-                data, td = self.env.step_and_maybe_reset(td)
-            yield data.select(*self.keys)
-
-    def update_policy_weights_(self) -> None:  # the policy is the trained module itself
-        pass
-
-    def shutdown(self) -> None:
-        pass
-
-
 class Trainer:
     def __init__(self, cfg: TrainerConfig, env: EnvBase, eval_env: EnvBase,
                  agent: OffPolicyAgent, run_dir: str | Path, logger: RunLogger | None = None,
@@ -177,8 +126,7 @@ class Trainer:
                  phases: Sequence[tuple[str, Phase]] | None = None,
                  extra_eval_rewards: Mapping[str, Callable] | None = None,
                  extra_state: Mapping[str, object] | None = None,
-                 checkpoint_meta: Mapping | None = None,
-                 update_keys: Sequence[NestedKey] = ()):
+                 checkpoint_meta: Mapping | None = None):
         algorithm = agent.config.algorithm if agent.config is not None else None
         if cfg.eval_critic and algorithm not in ("td3", "ddpg"):
             # SAC's soft Q includes the entropy bonus of its stochastic policy: it is not the
@@ -191,21 +139,16 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.logger = logger
         self.replay_buffer = (replay_buffer if replay_buffer is not None  # an empty buffer is falsy
-                              else make_replay_buffer(cfg.buffer_size, cfg.batch_size,
-                                                      kind=cfg.buffer))
+                              else make_replay_buffer(cfg.buffer_size, cfg.batch_size))
         self.phases = list(phases) if phases is not None else [
             ("agent", lambda: agent.update(self.replay_buffer.sample()))]
         self.extra_eval_rewards = extra_eval_rewards
         self.extra_state = dict(extra_state or {})
-        # store="update_keys": what the agent's loss (and its critic-target augmenter) reads,
-        # and ``update_keys``, what the other phases read from the buffer (e.g. D's policy
-        # batch); a loss' optional keys (TorchRL's priority_weight) are kept where present
-        self.store_keys = None
-        if cfg.store == "update_keys":
-            augmenter = agent.critic_target_augmenter
-            keys = [*agent.loss.in_keys, *(augmenter.in_keys if augmenter is not None else ()),
-                    *update_keys]
-            self.store_keys = list(dict.fromkeys(unravel_key(k) for k in keys))
+        n_envs = env.batch_size.numel()  # 1 for an unbatched env
+        self.frames_per_batch = cfg.frames_per_batch or n_envs
+        if self.frames_per_batch % n_envs:
+            raise ValueError(f"trainer.frames_per_batch ({cfg.frames_per_batch}) must be a "
+                             f"multiple of the number of envs ({n_envs})")
         self.checkpoint_meta = dict(checkpoint_meta or {})
         self.env_steps = 0
         self.episodes = 0
@@ -214,7 +157,6 @@ class Trainer:
         self._pending_utd = 0.0
         self.steps_per_second = float("nan")
         self._last_buffer_dir: str | None = None
-        self._lean_warned = False
 
     def progress_note(self) -> str:
         """'N env steps, X steps/s' for the end-of-run line (a resumed, already complete run
@@ -348,18 +290,6 @@ class Trainer:
         self.logger.log(flat, self.env_steps)
 
     # ------------------------------------------------------------------ loop
-    def _stepper(self, policy, frames: int, random_frames: int):
-        """``collector="lean"``'s LeanStepper where the env allows it, else a DirectStepper."""
-        if self.cfg.collector == "lean":
-            try:
-                return LeanStepper(self.env, policy, frames, random_frames)
-            except LeanUnsupported as err:
-                if not self._lean_warned:
-                    warnings.warn(f"collector='lean' cannot step this env ({err}); it is stepped "
-                                  "as with collector='direct'", stacklevel=3)
-                    self._lean_warned = True
-        return DirectStepper(self.env, policy, frames, random_frames)
-
     def fit(self, resume: bool = False) -> dict:
         """``train()``, first continuing from the run folder's checkpoint when ``resume``."""
         if resume:
@@ -371,15 +301,13 @@ class Trainer:
         remaining = cfg.total_steps - self.env_steps
         if remaining <= 0:
             return self.eval_history[-1] if self.eval_history else {}
-        fpb = cfg.frames_per_batch
+        fpb = self.frames_per_batch
         warmup_left = max(cfg.warmup_steps - self.env_steps, 0)
-        if cfg.collector in ("direct", "lean"):
-            policy = self.agent.fast_policy_explore or self.agent.policy_explore
-            collector = self._stepper(policy, remaining, warmup_left)
-        else:
-            collector = Collector(self.env, self.agent.policy_explore, frames_per_batch=fpb,
-                                  total_frames=int(math.ceil(remaining / fpb)) * fpb,
-                                  init_random_frames=warmup_left)
+        # the env stays open after the collector: train() may be called again (the trainer's
+        # close() closes it)
+        collector = Collector(self.env, self.agent.policy_explore, frames_per_batch=fpb,
+                              total_frames=int(math.ceil(remaining / fpb)) * fpb,
+                              init_random_frames=warmup_left)
         ckpt_every = cfg.checkpoint_every or cfg.eval_every
         bar = tqdm(total=cfg.total_steps, initial=self.env_steps, disable=not cfg.progress,
                    dynamic_ncols=True, desc=str(self.run_dir.name),
@@ -388,12 +316,8 @@ class Trainer:
         last_eval = float("nan")
         try:
             for data in collector:
-                stored = data if self.store_keys is None else data.select(*self.store_keys, strict=False)
-                if data.batch_dims:
-                    data = data.reshape(-1)
-                    self.replay_buffer.extend(stored.reshape(-1))
-                else:  # the direct stepper's one unbatched transition
-                    self.replay_buffer.add(stored)
+                data = data.reshape(-1)  # [envs, time] -> one row per transition
+                self.replay_buffer.extend(data)
                 self.env_steps += data.numel()
                 self.episodes += int(data["next", "done"].sum())
                 n = self._updates_due(data)
@@ -421,7 +345,7 @@ class Trainer:
             bar.close()
             raise
         finally:
-            collector.shutdown()
+            collector.shutdown(close_env=False)
             elapsed = time.perf_counter() - t0
             self.steps_per_second = (self.env_steps - steps0) / max(elapsed, 1e-9)
         if not self.eval_history or self.eval_history[-1]["step"] != self.env_steps:
@@ -432,3 +356,11 @@ class Trainer:
                             eval_return=f"{self.eval_history[-1]['return']:.2f}", refresh=False)
         bar.close()
         return self.eval_history[-1]
+
+    def close(self) -> None:
+        """Close the envs (a batched env's workers) and the logger; safe to call twice."""
+        for env in (self.env, self.eval_env):
+            if not env.is_closed:
+                env.close()
+        if self.logger is not None:
+            self.logger.close()

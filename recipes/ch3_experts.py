@@ -8,15 +8,10 @@
 
 Every value of airl_torchrl/configs/experts.yaml can be overridden on the command line.
 """
-import hydra
+from airl_torchrl.cli import hydra_main
+from airl_torchrl.experiment import train_experts
 
-from airl_torchrl.experiment import job_config, train_experts
-
-
-@hydra.main(config_path="pkg://airl_torchrl.configs", config_name="experts", version_base="1.3")
-def main(cfg):
-    train_experts(job_config(cfg))
-
+main = hydra_main(config_name="experts", run=train_experts)  # a hydra app: -m, --cfg job, ... work
 
 if __name__ == "__main__":
     main()

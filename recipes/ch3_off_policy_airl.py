@@ -6,16 +6,10 @@
 Each seed's run folder gets eval.csv (true and learned-reward returns) and reward.pt, the
 learned reward r_psi as an artifact for transfer (recipes/ch5_transfer.py).
 """
-import hydra
-
-from airl_torchrl.experiment import job_config
+from airl_torchrl.cli import hydra_main
 from airl_torchrl.imitation import train_imitation
 
-
-@hydra.main(config_path="pkg://airl_torchrl.configs", config_name="off_policy_airl", version_base="1.3")
-def main(cfg):
-    train_imitation(job_config(cfg))
-
+main = hydra_main(config_name="off_policy_airl", run=train_imitation)  # a hydra app: -m, --cfg job, ... work
 
 if __name__ == "__main__":
     main()

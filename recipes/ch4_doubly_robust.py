@@ -5,15 +5,10 @@
 
 Writes runs/doubly_robust/<env>/<variant>/seed_<k>/eval.csv and a summary.json.
 """
-import hydra
+from airl_torchrl.cli import hydra_main
+from airl_torchrl.experiment import train_variants
 
-from airl_torchrl.experiment import job_config, train_variants
-
-
-@hydra.main(config_path="pkg://airl_torchrl.configs", config_name="doubly_robust", version_base="1.3")
-def main(cfg):
-    train_variants(job_config(cfg))
-
+main = hydra_main(config_name="doubly_robust", run=train_variants)  # a hydra app: -m, --cfg job, ... work
 
 if __name__ == "__main__":
     main()

@@ -7,16 +7,10 @@ stage alone from a given reward artifact.
     python recipes/ch5_transfer.py transfer.random_start=true     # random start states (5.3.2)
     python recipes/ch5_transfer.py env.id=CustomAnt-v0 transfer.env_id=DisabledAnt-v0
 """
-import hydra
-
-from airl_torchrl.experiment import job_config
+from airl_torchrl.cli import hydra_main
 from airl_torchrl.transfer import run_transfer
 
-
-@hydra.main(config_path="pkg://airl_torchrl.configs", config_name="transfer", version_base="1.3")
-def main(cfg):
-    run_transfer(job_config(cfg))
-
+main = hydra_main(config_name="transfer", run=run_transfer)  # a hydra app: -m, --cfg job, ... work
 
 if __name__ == "__main__":
     main()

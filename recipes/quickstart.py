@@ -4,16 +4,10 @@ PointMazeRight-v0 with it; prints a results table and writes a plot (docs/quicks
     python recipes/quickstart.py               # about 6-7 minutes on 2 CPU cores
     python recipes/quickstart.py smoke=true    # a few hundred steps: checks the pipeline
 """
-import hydra
-
-from airl_torchrl.experiment import job_config
+from airl_torchrl.cli import hydra_main
 from airl_torchrl.quickstart import run_quickstart
 
-
-@hydra.main(config_path="pkg://airl_torchrl.configs", config_name="quickstart", version_base="1.3")
-def main(cfg):
-    run_quickstart(job_config(cfg))
-
+main = hydra_main(config_name="quickstart", run=run_quickstart)  # a hydra app: -m, --cfg job, ... work
 
 if __name__ == "__main__":
     main()

@@ -69,8 +69,9 @@ def test_td3_actor_is_delayed(env, actor_every):
 
 @pytest.mark.parametrize("algorithm", ["sac", "ddpg"])
 def test_sac_and_ddpg_update_the_actor_every_step_by_default(algorithm):
-    assert AgentConfig(algorithm=algorithm).actor_every == 1
-    assert AgentConfig(algorithm=algorithm, actor_every=2).actor_every == 2
+    assert AgentConfig(algorithm=algorithm).actor_period == 1
+    assert AgentConfig(algorithm=algorithm, actor_every=2).actor_period == 2
+    assert AgentConfig(algorithm="td3").actor_period == 2  # None: the algorithm's own
 
 
 def test_soft_target_update_moves_targets_by_tau(env):
@@ -198,9 +199,9 @@ def test_lr_schedule(env, sac_loss):
     (dict(actor_every=0), "actor_every"),
     (dict(tau=2.0), r"tau must be in \(0, 1\]"),
     (dict(alpha=0.0, learn_alpha=False), "alpha must be positive"),
-    (dict(hidden=256), r"agent.hidden must be a list of hidden-layer widths.*got 256"),
-    (dict(hidden=[16, "abc"]), r"agent.hidden must be a list.*'abc'"),
-    (dict(dr_hidden=[400, 0]), "agent.dr_hidden must be a list"),
+    (dict(hidden=256), r"hidden must be a list of hidden-layer widths.*got 256"),
+    (dict(hidden=[16, "abc"]), r"hidden must be a list.*'abc'"),
+    (dict(dr_hidden=[400, 0]), "dr_hidden must be a list"),
     (dict(target_entropy="high"), "target_entropy"),
     (dict(min_alpha=0.5, alpha=0.2), "min_alpha"),
 ])
@@ -210,7 +211,7 @@ def test_bad_agent_config_is_rejected(bad, match):
 
 
 def test_unknown_agent_option_is_rejected():
-    with pytest.raises(ValueError, match="unknown agent options"):
+    with pytest.raises(ValueError, match="agent.learning_rate: Key 'learning_rate' not in 'AgentConfig'"):
         agent_config_from_dict({"algorithm": "sac", "learning_rate": 1e-3})
 
 

@@ -12,32 +12,34 @@ from airl_torchrl.cli import compose  # noqa: E402
 
 
 @pytest.mark.parametrize("loop", ["sac", "airl", "dac_td3"])
-@pytest.mark.parametrize("setting", list(bench_loops.LEVERS))
+@pytest.mark.parametrize("setting", list(bench_loops.SETTINGS))
 def test_every_loop_and_setting_composes(loop, setting):
+    """Each setting is the shipped config with the overrides it names (``default``: none)."""
+    from airl_torchrl.configs import parse_composed
+
     name, overrides = bench_loops.loop_config(loop, "Hopper-v5", setting, 1000, 2)
-    cfg = compose(name, overrides)
-    expected = {"plain": {}, **bench_loops.LEVERS}[setting]
-    for key, value in expected.items():
+    cfg = parse_composed(compose(name, overrides))
+    shipped = parse_composed(compose(name, [o for o in overrides
+                                            if o not in bench_loops.SETTINGS[setting]]))
+    for override in bench_loops.SETTINGS[setting]:
+        key, value = override.split("=")
         section, field = key.split(".")
         if loop == "sac" and section == "discriminator":  # SAC has no D: the lever is left out
-            assert section not in cfg
+            assert not hasattr(cfg, section)
             continue
-        assert cfg[section][field] == value, (key, cfg[section][field])
-    if setting == "plain":  # the baseline, whatever the configs' defaults
-        assert cfg["trainer"]["collector"] == "torchrl" and cfg["agent"]["sac_loss"] == "torchrl"
-        assert cfg["agent"]["fused_optimizer"] is False and cfg["agent"]["backward"] == "autograd"
-        assert cfg["trainer"]["store"] == "all" and cfg["trainer"]["buffer"] == "torchrl"
-        assert loop == "sac" or cfg["discriminator"]["backward"] == "autograd"
-    assert cfg["agent"]["hidden"] == [256, 256] and cfg["trainer"]["batch_size"] == 256
+        assert str(getattr(getattr(cfg, section), field)).lower() == value, override
+    if setting == "default":  # the shipped configs' own speed settings
+        assert cfg.agent.sac_loss == "fast" and not cfg.agent.compile and cfg.env.num_envs == 1
+        assert cfg == shipped
+    assert cfg.agent.hidden == (256, 256) and cfg.trainer.batch_size == 256
 
 
 @pytest.mark.parametrize("loop", ["sac", "airl", "dac_td3"])
 def test_device_option_puts_the_loop_on_that_device(loop):
     """--device cuda composes env.device=cuda, where the recipes put networks and buffers."""
-    name, overrides = bench_loops.loop_config(loop, "Hopper-v5", "fast_all_manual_store_lean",
-                                              1000, 2, device="cuda")
+    name, overrides = bench_loops.loop_config(loop, "Hopper-v5", "compile", 1000, 2, device="cuda")
     assert compose(name, overrides)["env"]["device"] == "cuda"
-    name, overrides = bench_loops.loop_config(loop, "Hopper-v5", "plain", 1000, 2)
+    name, overrides = bench_loops.loop_config(loop, "Hopper-v5", "default", 1000, 2)
     assert compose(name, overrides)["env"]["device"] == "cpu"
 
 
@@ -73,12 +75,12 @@ def test_interleaved_bench_runs_its_rounds(monkeypatch, capsys):
 
     monkeypatch.setattr(bench_loops, "make_runner", lambda loop, setting, args: Fake(loop))
     monkeypatch.setattr(sys, "argv", ["bench_loops.py", "--loops", "sb3_sac", "sac", "airl",
-                                      "--settings", "fast", "--repeats", "2", "--interleave"])
+                                      "--settings", "default", "--repeats", "2", "--interleave"])
     bench_loops.main()
     names = ["sb3_sac", "sac", "airl"]
     assert calls == ([("build", n) for n in names] + [("run", n) for n in names] * 2
                      + [("close", n) for n in names])
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["rounds"]["sac/fast"] == [130.0, 130.0]
-    assert result["paired_ratio_to_sb3"]["sac/fast"]["median"] == pytest.approx(1.3)
-    assert result["paired_airl_over_sac"]["fast"]["median"] == pytest.approx(0.5)
+    assert result["rounds"]["sac/default"] == [130.0, 130.0]
+    assert result["paired_ratio_to_sb3"]["sac/default"]["median"] == pytest.approx(1.3)
+    assert result["paired_airl_over_sac"]["default"]["median"] == pytest.approx(0.5)

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from airl_torchrl.configs import Demos
 from airl_torchrl import make_env
 from airl_torchrl.transforms import AbsorbingState, DemoStartStates, set_state_from_observation
 
@@ -95,8 +96,7 @@ def test_imitation_run_starts_training_episodes_from_the_demonstrations(tmp_path
     starts = [t for t in trainer.env.transform if isinstance(t, DemoStartStates)]
     assert len(starts) == 1 and starts[0].prob == 0.5
     assert not any(isinstance(t, DemoStartStates) for t in trainer.eval_env.transform)
-    expert = load_expert_data({"demos": {"n_trajectories": 3}}, "PointMazeLeft-v0",
-                              make_env("PointMazeLeft-v0"), absorbing=True)
+    expert = load_expert_data(Demos(n_trajectories=3), "PointMazeLeft-v0", absorbing=True)
     obs = expert.data["observation"]
     real = obs[~absorbing_indicator(obs).squeeze(-1)][:, :-1]
     torch.testing.assert_close(starts[0].states, real)  # the real states, without the indicator

@@ -66,9 +66,7 @@ def test_documented_recipe_commands_compose_into_valid_configs():
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     from airl_torchrl.cli import compose
-    from airl_torchrl.experiment import to_dict, validate_rl_config
-    from airl_torchrl.imitation import discriminator_config
-    from airl_torchrl.transfer import check_transfer_config
+    from airl_torchrl.configs import parse_composed
 
     parser = OverridesParser.create()
     commands = list(documented_commands())
@@ -80,12 +78,7 @@ def test_documented_recipe_commands_compose_into_valid_configs():
                    if o.is_sweep_override() else [o.input_line] for o in parsed]
         for overrides in itertools.product(*choices):
             try:
-                cfg = to_dict(compose(name, list(overrides)))
-                validate_rl_config(cfg)
-                if "discriminator" in cfg:
-                    discriminator_config(cfg["discriminator"])
-                if "transfer" in cfg:
-                    check_transfer_config(cfg)
+                parse_composed(compose(name, list(overrides)))  # checked as the recipe checks it
             except Exception as err:  # noqa: BLE001 - name the command that is wrong
                 raise AssertionError(f"{doc}: {command!r} ({list(overrides)}): {err}") from err
 

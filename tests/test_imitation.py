@@ -6,6 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from airl_torchrl.configs import Demos
 from airl_torchrl import make_env
 from airl_torchrl.agents import AgentConfig, make_agent
 from airl_torchrl.artifacts import demos_path
@@ -173,34 +174,26 @@ def test_policy_window_draws_only_the_newest_transitions_of_the_ring_buffer():
     assert len(set(rb.storage[big.policy_indices()]["x"].flatten().tolist())) == 10  # window > buffer
 
 
-@pytest.mark.parametrize("buffer", ["lean", "torchrl"])
-def test_expert_batch_is_the_expert_buffers_sample(tmp_path, buffer):
-    """build_imitation_run's expert buffer keeps what D reads and follows ``trainer.buffer``:
-    D's expert batch is the buffer's ``sample`` (the lean one reads the storage by leaf, at
-    TorchRL's draw), the batch TorchRL's ``sample`` gives for the same seed."""
+def test_expert_buffer_keeps_what_the_discriminator_reads(tmp_path):
+    """build_imitation_run's expert buffer is a TorchRL buffer of the entries D reads (and the
+    absorbing states' weights); D's expert batch is its ``sample``."""
     from torchrl.data import TensorDictReplayBuffer
 
-    from airl_torchrl.data.lean_buffer import LeanReplayBuffer
-
-    trainer = build_imitation_run(tiny_cfg(tmp_path, trainer__buffer=buffer), 0, tmp_path)
+    trainer = build_imitation_run(tiny_cfg(tmp_path), 0, tmp_path)
     du = trainer.phases[0][1]
     eb = du.expert_buffer
-    assert type(eb) is (LeanReplayBuffer if buffer == "lean" else TensorDictReplayBuffer)
-    # the buffer keeps what D reads (and the absorbing states' weights), and TorchRL's index
-    assert set(eb.storage._storage.keys(True, True)) == {
+    assert type(eb) is TensorDictReplayBuffer
+    assert set(eb[:].keys(True, True)) == {
         "observation", "action", ("next", "observation"), ("next", "terminated"), "weight", "index"}
+    env = trainer.env
+    du.policy_buffer.extend(torch.stack([env.rand_step(env.reset()) for _ in range(80)]))
     torch.manual_seed(3)
-    sampled = TensorDictReplayBuffer.sample(eb, du.batch_size)  # TorchRL's own
-    calls = []
-    original = TensorDictReplayBuffer._sample
-    with pytest.MonkeyPatch.context() as m:
-        m.setattr(TensorDictReplayBuffer, "_sample",
-                  lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
-        torch.manual_seed(3)
-        batch = du.expert_batch()
-    assert calls == ([] if buffer == "lean" else [1])  # lean: not TorchRL's path
-    assert batch.batch_size == (64,) and set(batch.keys(True, True)) == set(sampled.keys(True, True))
-    for key in batch.keys(True, True):  # the index too: the stored one is the drawn one
+    torch.randint(80, (du.batch_size,))  # D draws its policy half first
+    sampled = eb.sample(du.batch_size)
+    torch.manual_seed(3)
+    batch = du.batch()["expert"]
+    assert batch.batch_size == (64,)
+    for key in sampled.keys(True, True):
         assert torch.equal(batch[key], sampled[key]), key
 
 
@@ -212,9 +205,9 @@ def test_compiled_discriminator_relabels_the_generators_batches_as_the_eager_rew
 
     trainer = build_imitation_run(tiny_cfg(tmp_path, discriminator__compile=True), 0, tmp_path)
     rb, loss, du = trainer.replay_buffer, trainer.reward_loss, trainer.phases[0][1]
-    assert hasattr(rb._transform[0].reward_fn, "_torchdynamo_orig_callable")  # compiled
+    assert hasattr(rb.transform[0].reward_fn, "_torchdynamo_orig_callable")  # compiled
     env = trainer.env
-    rb.extend(torch.stack([env.rand_step(env.reset()) for _ in range(80)]).select(*trainer.store_keys))
+    rb.extend(torch.stack([env.rand_step(env.reset()) for _ in range(80)]))
     batch = rb.sample()  # compiles (the code object's cache is shared with other tests' runs)
     torch.testing.assert_close(batch["next", "reward"], loss.reward(batch), rtol=1e-5, atol=1e-6)
     du()  # compiles D's update for this run
@@ -265,8 +258,7 @@ def test_normalised_airl_run_uses_the_expert_state_stats_and_its_artifact_keeps_
     trainer = build_imitation_run(tiny_cfg(tmp_path, discriminator__normalize_obs=True), 0,
                                   tmp_path / "seed_0")
     disc = trainer.reward_loss.discriminator
-    expert = load_expert_data({"demos": {"n_trajectories": 3}}, "PointMazeLeft-v0",
-                              make_env("PointMazeLeft-v0"), absorbing=True)
+    expert = load_expert_data(Demos(n_trajectories=3), "PointMazeLeft-v0", absorbing=True)
     real = expert.data["observation"]  # the maze only truncates: no absorbing rows here
     assert torch.allclose(disc.obs_loc[:2], real[:, :2].mean(0))
     assert torch.allclose(disc.obs_scale[:2], real[:, :2].std(0))

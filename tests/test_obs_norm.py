@@ -6,6 +6,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from airl_torchrl.configs import Demos
 from airl_torchrl import make_env
 from airl_torchrl.agents import AgentConfig, load_policy, make_agent, save_policy
 from airl_torchrl.modules import ObsNorm, find_obs_norm
@@ -171,8 +172,7 @@ def test_imitation_and_transfer_normalise_by_the_expert_states(tmp_path):
     from airl_torchrl.transfer import build_transfer_run
 
     trainer = build_imitation_run(tiny_cfg(tmp_path, agent__obs_norm="expert"), 0, tmp_path / "s0")
-    expert = load_expert_data({"demos": {"n_trajectories": 3}}, "PointMazeLeft-v0",
-                              make_env("PointMazeLeft-v0"), absorbing=True)
+    expert = load_expert_data(Demos(n_trajectories=3), "PointMazeLeft-v0", absorbing=True)
     loc, scale = expert_state_stats(expert, True)
     norm = find_obs_norm(trainer.agent.policy_eval)
     torch.testing.assert_close(norm.loc, loc)

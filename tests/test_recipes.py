@@ -54,14 +54,13 @@ def test_bad_config_fails_before_training(tmp_path, override, error, match):
 
 
 def test_seeds_are_a_list_of_integers():
-    from airl_torchrl.experiment import seeds_of
+    from airl_torchrl.configs import RunConfig, parse_config
 
-    assert seeds_of({"seeds": 3}) == [3]  # one integer is one seed
-    assert seeds_of({"seeds": [1, "2", 3.0]}) == [1, 2, 3]
-    for bad, match in (([], "at least one seed"), ([0.5], "list of integers"), ([True], "list of integers"),
-                       ("0,1", r"got '0,1'"), (None, "list of integers")):
+    assert parse_config(RunConfig, {"seeds": [1, "2"]}).seeds == [1, 2]
+    for bad, match in (([], "at least one seed"), ([0.5], r"seeds\[0\]: Value '0.5'"),
+                       ("0,1", r"seeds: Invalid value assigned"), (None, "seeds: field 'seeds' is not Optional")):
         with pytest.raises(ValueError, match=match):
-            seeds_of({"seeds": bad})
+            parse_config(RunConfig, {"seeds": bad})
 
 
 def test_recipe_script_runs_under_hydra(tmp_path):
@@ -80,8 +79,8 @@ def test_experts_recipe_refuses_bad_sections_before_making_its_folder(tmp_path):
     from airl_torchrl.experiment import train_experts
 
     for override, says in (("+experts.n_bset=2", "unknown experts options ['n_bset']"),
-                           ("demos.n_trajectories=0.5", "demos.n_trajectories must be an integer >= 0"),
-                           ("demos.deterministic=null", "demos.deterministic must be true or false")):
+                           ("demos.n_trajectories=-1", "demos.n_trajectories must be >= 0"),
+                           ("demos.subsample=0", "subsample >= 1")):
         cfg = compose("experts", [f"run_dir={tmp_path / 'run'}", override])
         with pytest.raises(ValueError) as err:
             train_experts(cfg)

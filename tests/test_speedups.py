@@ -1,15 +1,11 @@
-"""Every speed-up of docs/performance.md gives the plain path's numbers on a fixed batch
-(within bf16's tolerance where bf16 is used). No timing here: timing is the benchmark's job."""
-import copy
-import warnings
-
+"""Every speed lever of docs/performance.md (fused Adam, torch.compile, FastSACLoss) gives the
+plain path's numbers on fixed batches. No timing here: timing is the benchmark's job."""
 import pytest
 import torch
 
 from airl_torchrl import make_env
 from airl_torchrl.agents import AgentConfig, make_agent
-from airl_torchrl.trainer import DirectStepper, make_replay_buffer
-from torchrl.collectors import Collector
+from airl_torchrl.data import make_replay_buffer
 
 
 def _agent_and_batch(seed=0, **overrides):
@@ -64,240 +60,17 @@ def eager_rng():
 def test_compiled_update_gives_the_eager_losses_and_parameters(eager_rng):
     from torch._dynamo.utils import counters
 
+    torch._dynamo.reset()  # a graph cached by another test would not be counted
     counters.clear()
-    plain = _run(*_agent_and_batch(fused_optimizer=False))
+    plain = _run(*_agent_and_batch(fused_optimizer=False, sac_loss="torchrl"))
     assert not counters["stats"]["unique_graphs"]
-    compiled = _run(*_agent_and_batch(fused_optimizer=False, compile=True))
+    compiled = _run(*_agent_and_batch(fused_optimizer=False, sac_loss="torchrl", compile=True))
     assert counters["stats"]["unique_graphs"] >= 1  # the update did run through dynamo
     _compare(compiled, plain, 1e-4, step_rtol=1e-3)
 
 
-def test_bf16_autocast_stays_within_bf16_tolerance():
-    agent, batches = _agent_and_batch()
-    plain = _run(agent, batches)
-    agent16, batches16 = _agent_and_batch(bf16=True)
-    fast = _run(agent16, batches16)
-    # autocast engaged: bf16 rounding shows in every loss, within bf16's ~3 significant digits
-    assert all(not torch.equal(f[k], p[k]) for f, p in zip(fast[0], plain[0])
-               for k in ("loss_actor", "loss_qvalue"))
-    _compare(fast, plain, 5e-2, step_rtol=0.25)
-    # the master weights stay fp32
-    assert all(p.dtype == torch.float32 for p in agent16.loss.parameters())
 
 
-@pytest.mark.parametrize("algorithm", ["td3", "sac"])
-def test_direct_stepping_yields_the_collectors_transitions(algorithm):
-    def transitions(direct):
-        torch.manual_seed(0)
-        env = make_env("Pendulum-v1", seed=0)
-        agent = make_agent(env, AgentConfig(algorithm=algorithm, hidden=(16, 16)))
-        frames = (DirectStepper(env, agent.policy_explore, 250, 10) if direct else  # past a reset (200)
-                  Collector(env, agent.policy_explore, frames_per_batch=1, total_frames=250,
-                            init_random_frames=10))
-        torch.manual_seed(1)  # after building: the Collector draws from the RNG when it is built
-        keys = list(env.fake_tensordict().keys(True, True))
-        out = torch.cat([d.reshape(-1).select(*keys) for d in frames])
-        frames.shutdown()
-        with torch.no_grad():
-            greedy = agent.policy_eval(out.select("observation").clone())["action"]
-        return out, greedy
-
-    (a, greedy), (b, _) = transitions(True), transitions(False)
-    for key in a.keys(True, True):  # every env key: observations, rewards, done flags, counters
-        assert torch.equal(a[key], b[key]), key
-    assert not torch.allclose(a["action"][10:], greedy[10:])  # exploration (RANDOM mode) is on
-
-
-def test_fast_exploration_policy_gives_the_actor_modules_transitions():
-    """FastSACExploration (the trainer's direct stepping with FastSACLoss) draws what the
-    actor module draws: the module's transitions through the Collector, bit for bit."""
-    def transitions(fast):
-        torch.manual_seed(0)
-        env = make_env("Pendulum-v1", seed=0)
-        agent = make_agent(env, AgentConfig(hidden=(16, 16), sac_loss="fast"))
-        assert agent.fast_policy_explore is not None
-        frames = (DirectStepper(env, agent.fast_policy_explore, 250, 10) if fast else
-                  Collector(env, agent.policy_explore, frames_per_batch=1, total_frames=250,
-                            init_random_frames=10))
-        torch.manual_seed(1)
-        keys = list(env.fake_tensordict().keys(True, True))
-        out = torch.cat([d.reshape(-1).select(*keys) for d in frames])
-        frames.shutdown()
-        return out
-
-    a, b = transitions(True), transitions(False)
-    for key in a.keys(True, True):
-        assert torch.equal(a[key], b[key]), key
-    assert a["action"][10:].std() > 0.1  # sampled, past the random warm-up
-    assert make_agent(make_env("Pendulum-v1"), AgentConfig(hidden=(8, 8))).fast_policy_explore is None
-
-
-class _ToyFloat64Env:
-    """A gymnasium env with float64 observations and actions and a reward on the action
-    (DoubleToFloat's inverse hands it float64 actions); random-walk terminations."""
-
-    @staticmethod
-    def make():
-        import gymnasium as gym
-        import numpy as np
-
-        class Toy(gym.Env):
-            observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float64)
-            action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float64)
-
-            def reset(self, seed=None, options=None):
-                super().reset(seed=seed)
-                self.x = self.np_random.normal(size=2)
-                return self.x.copy(), {}
-
-            def step(self, a):
-                self.x = self.x + 0.3 * self.np_random.normal(size=2) + 0.1 * a[0]
-                return self.x.copy(), float(-np.square(a).sum() / 3.0), bool(abs(self.x[0]) > 2), False, {}
-
-        if "AirlTorchrlToyF64-v0" not in gym.registry:
-            gym.register("AirlTorchrlToyF64-v0", entry_point=lambda: Toy(), max_episode_steps=25)
-        return "AirlTorchrlToyF64-v0"
-
-
-NO_ABSORBING = "none"
-
-
-@pytest.mark.parametrize("env_id,absorbing,max_steps,algorithm,demo_starts", [
-    ("Hopper-v5", NO_ABSORBING, None, "sac", False), ("Hopper-v5", 1, None, "sac", False),
-    ("Hopper-v5", 3, None, "sac", False), ("Pendulum-v1", NO_ABSORBING, None, "sac", False),
-    ("Hopper-v5", 1, None, "td3", False),
-    # the time limit inside the absorbing phase: s_a until truncation, or 2 steps of it
-    ("Hopper-v5", None, 40, "sac", False), ("Hopper-v5", 2, 40, "sac", False),
-    ("toy_float64", NO_ABSORBING, None, "sac", False), ("toy_float64", 1, None, "sac", False),
-    # half the episodes from demonstration states (the imitation recipes' demos.start_prob)
-    ("Hopper-v5", 1, None, "sac", True)])
-def test_lean_stepping_yields_the_direct_steppers_transitions(env_id, absorbing, max_steps,
-                                                              algorithm, demo_starts):
-    """LeanStepper (make_env's transforms written out over the gymnasium env) against
-    DirectStepper (TorchRL's env step), bit for bit: Hopper's random actions end episodes by
-    termination every ~20 steps (with absorbing states: s_a, then s_a -> s_a until truncation),
-    Pendulum's by truncation at 200, a toy env's float64 actions enter its reward; random
-    warm-up, then FastSAC's sampled policy or TD3's exploration module (a TorchRL module that
-    writes more than the action)."""
-    from airl_torchrl.envs.lean import LeanStepper
-    from airl_torchrl.transforms import AbsorbingState, DemoStartStates
-
-    env_id = _ToyFloat64Env.make() if env_id == "toy_float64" else env_id
-    kwargs = {} if max_steps is None else {"max_episode_steps": max_steps}
-    states = make_env(env_id, seed=2).rollout(40)["observation"] if demo_starts else None
-
-    def transitions(stepper):
-        torch.manual_seed(0)
-        transforms = [] if absorbing == NO_ABSORBING else [AbsorbingState(absorbing_steps=absorbing)]
-        if demo_starts:
-            transforms.insert(0, DemoStartStates(states, 0.5, generator=torch.Generator().manual_seed(5)))
-        env = make_env(env_id, seed=0, transforms=transforms, **kwargs)
-        agent = make_agent(env, AgentConfig(algorithm=algorithm, hidden=(16, 16), sac_loss="fast"))
-        torch.manual_seed(1)
-        out = torch.stack(list(stepper(env, agent.fast_policy_explore or agent.policy_explore,
-                                       260, 30)))
-        return out, env
-
-    (a, env), (b, _) = transitions(LeanStepper), transitions(DirectStepper)
-    assert set(a.keys(True, True)) == set(env.fake_tensordict().keys(True, True))
-    for key in b.keys(True, True):  # every env key: observations, rewards, flags, counters
-        assert a[key].dtype == b[key].dtype and torch.equal(a[key], b[key]), key
-    assert a["next", "done"].sum() >= (1 if env_id == "Pendulum-v1" else 3)  # past resets
-    if absorbing not in (NO_ABSORBING, None):  # the absorbing path did run: s_a -> s_a
-        assert (a["next", "absorbing_count"] == absorbing).sum() >= 2
-    if max_steps is not None:  # some episodes ended by the time limit inside s_a
-        assert (a["next", "truncated"] & (a["absorbing_count"] > 0)).any()
-        assert (a["next", "absorbing_count"] > 2).any() == (absorbing is None)
-    if demo_starts:  # some episodes did start from a demonstration state
-        starts = a["observation"][a["is_init"].squeeze(-1), :-1]
-        assert (starts[:, None] == states[None]).all(-1).any(-1).sum() >= 2
-    assert a["action"][30:].std() > 0.1  # the policy's actions past the warm-up
-
-
-def test_lean_stepping_hands_a_stateful_policy_what_step_mdp_does():
-    """What a policy wrote at the previous step (its action, its own memory) is in its next
-    input, across resets too, as TorchRL's step_mdp keeps it."""
-    from airl_torchrl.envs.lean import LeanStepper
-
-    def run(stepper):
-        env = make_env("Hopper-v5", seed=0)
-        seen = []
-
-        def policy(td):
-            memory = td.get("memory", None)
-            seen.append((-1 if memory is None else int(memory), "action" in td.keys()))
-            td.set("memory", torch.zeros((), dtype=torch.int64) if memory is None else memory + 1)
-            return td.set("action", env.action_spec.rand())
-        torch.manual_seed(0)
-        out = torch.stack(list(stepper(env, policy, 120, 5)))
-        return out, seen
-
-    (a, seen_a), (b, seen_b) = run(LeanStepper), run(DirectStepper)
-    assert seen_a == seen_b and seen_a[0] == (-1, True) and seen_a[-1] == (113, True)
-    assert b["next", "done"].sum() >= 2  # the memory carried across resets
-    for key in b.keys(True, True):
-        assert torch.equal(a[key], b[key]), key
-
-
-def test_lean_stepping_refuses_other_envs_and_the_trainer_falls_back(tmp_path):
-    from torchrl.envs import (Compose, DoubleToFloat, GymEnv, InitTracker, RewardScaling,
-                              RewardSum, StepCounter, TransformedEnv)
-
-    from airl_torchrl.envs.lean import LeanStepper, LeanUnsupported
-    from airl_torchrl.trainer import Trainer, TrainerConfig
-
-    with pytest.raises(LeanUnsupported, match="not a TransformedEnv over a GymEnv"):
-        LeanStepper(GymEnv("Pendulum-v1"), lambda td: td, 10)
-    for base, counter, match in ((GymEnv("Pendulum-v1", frame_skip=2), StepCounter(), "frame skip"),
-                                 (GymEnv("Pendulum-v1"), StepCounter(max_steps=50), "step limit")):
-        odd = TransformedEnv(base, Compose(DoubleToFloat(), counter, RewardSum(), InitTracker()))
-        with pytest.raises(LeanUnsupported, match=match):
-            LeanStepper(odd, lambda td: td, 10)
-    env = make_env("Pendulum-v1", seed=0)
-    env.append_transform(RewardScaling(100.0, 1.0))  # Pendulum's own rewards are <= 0
-    with pytest.raises(LeanUnsupported, match="RewardScaling"):
-        LeanStepper(env, lambda td: td, 10)
-    agent = make_agent(env, AgentConfig(hidden=(16, 16)))
-    cfg = TrainerConfig(total_steps=60, warmup_steps=50, batch_size=16, eval_every=60,
-                        eval_episodes=1, progress=False, collector="lean", save_buffer=False)
-    trainer = Trainer(cfg, env, make_env("Pendulum-v1", seed=1), agent, tmp_path)
-    with pytest.warns(UserWarning, match="stepped as with collector='direct'"):
-        trainer.train()
-    assert len(trainer.replay_buffer) == 60 and agent.num_updates == 11
-    # the shifted rewards came through TorchRL's step: the fallback stepped the env as given
-    assert trainer.replay_buffer[:]["next", "reward"].min() > 80
-    # a make_env env: the lean stepper, silently
-    env = make_env("Pendulum-v1", seed=0)
-    trainer = Trainer(cfg, env, make_env("Pendulum-v1", seed=1),
-                      make_agent(env, AgentConfig(hidden=(16, 16))), tmp_path / "lean")
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", UserWarning)
-        assert isinstance(trainer._stepper(trainer.agent.policy_explore, 1, 0), LeanStepper)
-        trainer.train()
-    assert len(trainer.replay_buffer) == 60
-
-
-def test_direct_stepping_refuses_a_batched_env():
-    from torchrl.envs import SerialEnv
-
-    env = SerialEnv(2, lambda: make_env("Pendulum-v1"))
-    with pytest.raises(ValueError, match="unbatched"):
-        DirectStepper(env, lambda td: td, 10)
-
-
-def test_trainer_with_direct_stepping_trains_and_counts_episodes(tmp_path):
-    from airl_torchrl.trainer import Trainer, TrainerConfig
-
-    env, eval_env = make_env("Pendulum-v1", seed=0), make_env("Pendulum-v1", seed=1)
-    agent = make_agent(env, AgentConfig(hidden=(16, 16)))
-    cfg = TrainerConfig(total_steps=450, warmup_steps=100, batch_size=32, eval_every=450,
-                        eval_episodes=1, progress=False, collector="direct", save_buffer=False)
-    trainer = Trainer(cfg, env, eval_env, agent, tmp_path)
-    trainer.train()
-    assert len(trainer.replay_buffer) == 450 and trainer.episodes == 2  # Pendulum: 200 steps
-    assert agent.num_updates == 351  # one per step from env step 100 on
-    with pytest.raises(ValueError, match="collector must be one of"):
-        TrainerConfig(collector="fast")
 
 
 def test_resuming_keeps_the_configured_fused_setting():
@@ -322,7 +95,8 @@ def _with_terminal_steps(batches):
 def test_fast_sac_loss_gives_sacloss_losses_and_updates(learn_alpha):
     from airl_torchrl.objectives.sac_fast import FastSACLoss
 
-    agent, batches = _agent_and_batch(learn_alpha=learn_alpha, fused_optimizer=False)
+    agent, batches = _agent_and_batch(learn_alpha=learn_alpha, fused_optimizer=False,
+                                      sac_loss="torchrl")
     fast_agent, _ = _agent_and_batch(learn_alpha=learn_alpha, fused_optimizer=False,
                                      sac_loss="fast")
     assert isinstance(fast_agent.loss, FastSACLoss) and not isinstance(agent.loss, FastSACLoss)
@@ -353,7 +127,7 @@ def test_fast_sac_loss_target_by_hand():
 
 
 def test_fast_and_torchrl_sac_checkpoints_are_interchangeable():
-    agent, _ = _agent_and_batch()
+    agent, _ = _agent_and_batch(sac_loss="torchrl")
     fast, _ = _agent_and_batch(seed=7, sac_loss="fast")
     fast.load_state_dict_full(agent.state_dict_full())
     for (k, a), b in zip(agent.loss.state_dict().items(), fast.loss.state_dict().values()):
@@ -379,9 +153,8 @@ def test_fast_sac_loss_refuses_networks_it_cannot_read():
 
 def test_fast_sac_loss_reads_batches_as_sacloss_does():
     """FastSACLoss as a drop-in for SACLoss: a collector's [2, 8] batch gives the flat batch's
-    losses (forward and forward_backward), obs_key is the actor's own, a missing entry is
-    named, and an MCP actor is refused in one line."""
-    from tensordict import TensorDict
+    losses, obs_key is the actor's own, a missing entry is named, and an MCP actor is refused
+    in one line."""
 
     from airl_torchrl.modules import make_mcp_actor
     from airl_torchrl.modules.networks import make_qvalue, make_tanh_gaussian_actor
@@ -396,8 +169,7 @@ def test_fast_sac_loss_reads_batches_as_sacloss_does():
         out = call(batch.clone())
         return torch.stack([out[k] for k in keys])
 
-    for call in (loss, loss.forward_backward):
-        torch.testing.assert_close(losses(call, flat.reshape(2, -1)), losses(call, flat))
+    torch.testing.assert_close(losses(loss, flat.reshape(2, -1)), losses(loss, flat))
     one = losses(loss, flat[0])  # one unbatched transition is a batch of one
     torch.testing.assert_close(one, losses(loss, flat[:1]))
     missing = flat.clone()
@@ -430,32 +202,13 @@ def test_mcp_actor_keeps_torchrl_sacloss():
 def test_fast_sac_loss_compiles_and_gives_the_eager_numbers(eager_rng):
     from torch._dynamo.utils import counters
 
+    torch._dynamo.reset()
     counters.clear()
     eager = _run(*_agent_and_batch(fused_optimizer=False, sac_loss="fast"))
     compiled = _run(*_agent_and_batch(fused_optimizer=False, sac_loss="fast", compile=True))
     assert counters["stats"]["unique_graphs"] >= 1
     _compare(compiled, eager, 1e-4, step_rtol=1e-3)
 
-
-def test_fast_sac_loss_keeps_output_layers_fp32_under_bf16():
-    """bf16 hidden layers, fp32 heads: the losses stay far closer to fp32 than SACLoss under
-    the same autocast (where the Q-values themselves come out of a bf16 matmul)."""
-    def losses(**kw):
-        agent, batches = _agent_and_batch(**kw)
-        out = []
-        for i, b in enumerate(batches):
-            b = b.clone()
-            b["next", "reward"] = b["next", "reward"] + 50.0  # Q ~ 50, not ~ 0
-            torch.manual_seed(i)
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=kw.get("bf16", False)):
-                o = agent.loss(b)
-            out.append(torch.stack([o["loss_qvalue"], o["loss_actor"]]))
-        return torch.stack(out)
-
-    ref = losses(sac_loss="fast")
-    err = {name: ((losses(sac_loss=name, bf16=True) - ref).abs() / ref.abs()).max()
-           for name in ("torchrl", "fast")}
-    assert 0 < err["fast"] < err["torchrl"] / 10, err  # autocast engaged, 10x more precise
 
 
 def test_fast_sac_loss_leaves_the_rng_stream_alone():
@@ -528,51 +281,65 @@ def _disc_batch(obs_dim=3, act_dim=2, n=16, absorbing=False, seed=0):
     return TensorDict({"expert": half(), "policy": half()}, [])
 
 
-def _discriminator_loss(kind, fast_actor, gp_weight=10.0, closed_form_gp=True):
+def _discriminator_loss(kind, fast_actor, gp_weight=10.0):
     """(loss, absorbing) of a small AIRL ("airl_state", "airl_state_action",
-    "airl_normalised_absorbing", "airl_relu") or DAC ("dac") discriminator, seeded weights."""
+    "airl_normalised_absorbing", "airl_relu", "airl_elu") or DAC ("dac") discriminator, seeded
+    weights."""
     from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
     from airl_torchrl.objectives import AIRLLoss, DACLoss
 
     torch.manual_seed(0)
     absorbing = kind == "airl_normalised_absorbing"
     if kind == "dac":
-        return DACLoss(DACDiscriminator(3, 1, hidden=(8, 8)), gp_weight=gp_weight,
-                       closed_form_gp=closed_form_gp), absorbing
+        return DACLoss(DACDiscriminator(3, 1, hidden=(8, 8)), gp_weight=gp_weight), absorbing
     disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8, 8), absorbing=absorbing,
                              reward_input="state_action" if kind == "airl_state_action" else "state",
-                             activation="relu" if kind == "airl_relu" else "tanh",
+                             activation=kind[5:] if kind in ("airl_relu", "airl_elu") else "tanh",
                              normalize_obs=absorbing)
     if absorbing:
         disc.set_obs_normalization(torch.tensor([0.1, -0.2, 0.0]), torch.tensor([0.5, 2.0, 1.0]))
     return AIRLLoss(disc, fast_actor.policy_eval, gp_weight=gp_weight, action_low=-2.0,
-                    action_high=2.0, policy_log_prob=fast_actor.loss.log_prob,
-                    closed_form_gp=closed_form_gp), absorbing
+                    action_high=2.0, policy_log_prob=fast_actor.loss.log_prob), absorbing
 
 
-def _penalty_and_grads(loss, batch, seed=4):
-    torch.manual_seed(seed)  # the penalty's interpolation weights
-    gp = loss(batch.clone())["loss_gradient_penalty"]
+def _double_backward_penalty(loss, batch):
+    """The penalty as autograd's create_graph=True double backward would give it, from the
+    loss' own pieces (the reference for torch.func.grad's)."""
+    _, inputs_e, term_e, inputs_p, term_p, _ = loss._halves(batch)
+    alpha = torch.rand(inputs_e[0].shape[0], 1)
+    terminated = torch.where(alpha > 0.5, term_e, term_p)
+    mix = [(alpha * xe + (1 - alpha) * xp).detach().requires_grad_(True)
+           for xe, xp in zip(inputs_e, inputs_p)]
+    score = loss.discriminator.score(*mix, terminated)
+    grads = torch.autograd.grad(score.sum(), mix, create_graph=True, allow_unused=True)
+    scales = (loss.discriminator.input_scales(*mix) if hasattr(loss.discriminator, "input_scales")
+              else (1.0,) * len(mix))
+    norm = torch.sqrt(sum((g * s).pow(2).sum(-1) for g, s in zip(grads, scales)
+                          if g is not None) + 1e-12)
+    return loss.gp_weight * (norm - 1).pow(2).mean()
+
+
+def _penalty_grads(loss, gp):
     params = list(loss.discriminator.parameters())
     grads = torch.autograd.grad(gp, params, allow_unused=True)  # output biases do not enter it
-    return gp, [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads)]
+    return [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads)]
 
 
 @pytest.mark.parametrize("kind", ["airl_state", "airl_state_action", "airl_normalised_absorbing",
-                                  "airl_relu", "dac"])
-def test_closed_form_gradient_penalty_is_autograds(kind, fast_actor):
-    """The written-out input gradient of f (or of DAC's MLP) gives autograd's double-backward
+                                  "airl_relu", "airl_elu", "dac"])
+def test_gradient_penalty_is_autograds_double_backward(kind, fast_actor):
+    """torch.func.grad's input gradient of f (or of DAC's MLP) gives autograd's double-backward
     penalty and the same gradients of the penalty with respect to every D parameter."""
-    (closed, absorbing), (autograd, _) = (_discriminator_loss(kind, fast_actor, closed_form_gp=cf)
-                                          for cf in (True, False))  # seeded: the same weights
-    assert closed.closed_form_gp and not autograd.closed_form_gp
+    loss, absorbing = _discriminator_loss(kind, fast_actor)
     batch = _disc_batch(3, 1, absorbing=absorbing)
-    gp_c, grads_c = _penalty_and_grads(closed, batch)
-    gp_a, grads_a = _penalty_and_grads(autograd, batch)
-    assert gp_a > 0.1  # a penalty far from 0: the comparison means something
-    assert torch.allclose(gp_c, gp_a, rtol=1e-5, atol=1e-6), (gp_c, gp_a)
-    for gc, ga in zip(grads_c, grads_a):
-        assert torch.allclose(gc, ga, rtol=1e-4, atol=1e-6)
+    torch.manual_seed(4)  # the penalty's interpolation weights
+    gp = loss(batch.clone())["loss_gradient_penalty"]
+    torch.manual_seed(4)
+    ref = _double_backward_penalty(loss, batch.clone())
+    assert ref > 0.1  # a penalty far from 0: the comparison means something
+    torch.testing.assert_close(gp, ref, rtol=1e-5, atol=1e-6)
+    for a, b in zip(_penalty_grads(loss, gp), _penalty_grads(loss, ref)):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -580,28 +347,11 @@ def fast_actor():
     return _agent_and_batch(sac_loss="fast")[0]
 
 
-def test_discriminator_without_closed_form_falls_back_and_refuses_to_compile(fast_actor):
-    """An ELU D has no written-out input gradient: the penalty takes autograd's double backward,
-    and compiling its update is refused with a clear error (torch.compile cannot trace it)."""
-    from airl_torchrl.imitation import DiscriminatorUpdate
-    from airl_torchrl.modules import AIRLDiscriminator
-    from airl_torchrl.objectives import AIRLLoss
 
-    disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8,), activation="elu")
-    loss = AIRLLoss(disc, fast_actor.policy_eval, action_low=-2.0, action_high=2.0)
-    assert not loss.closed_form_gp
-    assert loss(_disc_batch(3, 1))["loss_gradient_penalty"] > 0
-    opt = torch.optim.Adam(disc.parameters())
-    with pytest.raises(ValueError, match="closed-form gradient penalty"):
-        DiscriminatorUpdate(loss, opt, None, None, 16, compile=True)
-    DiscriminatorUpdate(AIRLLoss(disc, fast_actor.policy_eval, gp_weight=0.0), opt, None, None, 16,
-                        compile=True)  # without a penalty there is nothing to refuse
-
-
-@pytest.mark.parametrize("backward", ["autograd", "manual"])
+@pytest.mark.parametrize("activation", ["tanh", "elu"])
 def test_compiled_discriminator_update_gives_the_eager_losses_and_parameters(eager_rng, fast_actor,
-                                                                             backward):
-    """Compiled (autograd's update, or the written-out gradients) against eager autograd."""
+                                                                             activation):
+    """The compiled update, gradient penalty included, against the eager one."""
     from tensordict import TensorDict
 
     from airl_torchrl.imitation import DiscriminatorUpdate
@@ -623,12 +373,11 @@ def test_compiled_discriminator_update_gives_the_eager_losses_and_parameters(eag
     runs = []
     for compile in (False, True):
         torch.manual_seed(0)
-        disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8, 8))
+        disc = AIRLDiscriminator(3, 1, 0.9, hidden=(8, 8), activation=activation)
         loss = AIRLLoss(disc, fast_actor.policy_eval, action_low=-2.0, action_high=2.0,
                         policy_log_prob=fast_actor.loss.log_prob)
         update = DiscriminatorUpdate(loss, torch.optim.Adam(disc.parameters(), lr=1e-2), Batches("expert"),
-                                     Batches("policy"), 16, compile=compile,
-                                     backward=backward if compile else "autograd")
+                                     Batches("policy"), 16, compile=compile)
         p0 = torch.cat([p.detach().reshape(-1) for p in disc.parameters()])
         torch.manual_seed(5)
         outs = [update() for _ in range(3)]
@@ -641,95 +390,6 @@ def test_compiled_discriminator_update_gives_the_eager_losses_and_parameters(eag
     assert d_eager.norm() > 0 and (d_compiled - d_eager).norm() <= 1e-3 * d_eager.norm()
 
 
-@pytest.mark.parametrize("algorithm", ["sac", "td3"])
-def test_foreach_soft_update_is_torchrls_soft_update_to_the_bit(algorithm):
-    from torchrl.objectives import SoftUpdate
-
-    from airl_torchrl.objectives import ForeachSoftUpdate
-
-    agent, _ = _agent_and_batch(algorithm=algorithm)
-    assert isinstance(agent.target_updater, ForeachSoftUpdate)
-    twin = copy.deepcopy(agent.loss)
-    reference = SoftUpdate(twin, tau=agent.config.tau)
-    with torch.no_grad():  # the sources away from their targets, the same in both
-        for p, q in zip(agent.loss.parameters(), twin.parameters()):
-            p.add_(torch.randn_like(p))
-            q.copy_(p)
-    for _ in range(3):
-        agent.target_updater.step()
-        reference.step()
-    state, ref = agent.loss.state_dict(), twin.state_dict()
-    targets = [k for k in state if k.startswith("target_")]
-    assert targets
-    for k in targets:
-        assert torch.equal(state[k], ref[k]), k
-    # the targets moved toward the sources, not onto them
-    assert any(not torch.equal(state[k], state[k[len("target_"):]]) for k in targets)
-    with pytest.raises(Exception, match="initialized"):
-        fresh = ForeachSoftUpdate(copy.deepcopy(agent.loss), tau=0.005)
-        fresh.initialized = False
-        fresh.step()
 
 
-def test_storing_update_keys_keeps_only_what_the_updates_read(tmp_path):
-    from airl_torchrl.trainer import Trainer, TrainerConfig
 
-    def run(store, sub):
-        torch.manual_seed(0)
-        env, eval_env = make_env("Pendulum-v1", seed=0), make_env("Pendulum-v1", seed=1)
-        agent = make_agent(env, AgentConfig(hidden=(16, 16), sac_loss="fast"))
-        cfg = TrainerConfig(total_steps=150, warmup_steps=100, batch_size=32, eval_every=150,
-                            eval_episodes=1, progress=False, collector="direct",
-                            save_buffer=False, store=store)
-        trainer = Trainer(cfg, env, eval_env, agent, tmp_path / sub)
-        trainer.train()
-        return trainer
-
-    lean, full = run("update_keys", "lean"), run("all", "full")
-    stored = set(lean.replay_buffer.storage._storage.keys(True, True)) - {"index"}
-    assert stored == {"observation", "action", ("next", "observation"), ("next", "reward"),
-                      ("next", "done"), ("next", "terminated")}
-    assert ("next", "step_count") in full.replay_buffer.storage._storage.keys(True, True)
-    n = len(full.replay_buffer)
-    assert len(lean.replay_buffer) == n == 150
-    for key in stored:  # the same transitions, the same updates
-        assert torch.equal(lean.replay_buffer.storage[:n][key], full.replay_buffer.storage[:n][key]), key
-    for a, b in zip(lean.agent.loss.parameters(), full.agent.loss.parameters()):
-        assert torch.equal(a, b)
-    with pytest.raises(ValueError, match="store must be one of"):
-        TrainerConfig(store="some")
-
-
-def test_imitation_stores_what_the_discriminator_reads_too(tmp_path):
-    from airl_torchrl.cli import compose
-    from airl_torchrl.imitation import build_imitation_run
-
-    cfg = compose("off_policy_airl", ["env.id=PointMazeLeft-v0", "trainer.store=update_keys",
-                                      "trainer.total_steps=120", "trainer.warmup_steps=100",
-                                      "trainer.batch_size=16", "discriminator.batch_size=16",
-                                      "trainer.eval_every=120", "trainer.eval_episodes=1",
-                                      "trainer.progress=false", "trainer.save_buffer=false",
-                                      "logger.wandb=false", "agent.hidden=[16,16]",
-                                      "discriminator.hidden=[8,8]", "demos.n_trajectories=2"])
-    trainer = build_imitation_run(cfg, 0, tmp_path)
-    trainer.train()
-    assert trainer.phases[0][1].updates == 100  # D trained on its policy batches (one 100-step episode)
-    stored = set(trainer.replay_buffer.storage._storage.keys(True, True)) - {"index"}
-    assert {"observation", "action", ("next", "observation"), ("next", "terminated")} <= stored
-    assert ("next", "step_count") not in stored
-
-
-@pytest.mark.parametrize("native, bf16, warns", [(False, True, True), (True, True, False),
-                                                  (False, False, False)])
-def test_bf16_warns_on_a_cpu_that_emulates_it(monkeypatch, native, bf16, warns):
-    import warnings
-
-    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: native)
-    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
-    env = make_env("Pendulum-v1", seed=0)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        make_agent(env, AgentConfig(algorithm="sac", hidden=(16, 16), bf16=bf16))
-    emulated = [w for w in caught if "emulated" in str(w.message)]
-    assert len(emulated) == int(warns)
-    assert all(w.category is RuntimeWarning for w in emulated)

@@ -13,9 +13,7 @@ import pytest
 import yaml
 
 from airl_torchrl.cli import compose, config_names
-from airl_torchrl.experiment import to_dict, validate_rl_config
-from airl_torchrl.imitation import discriminator_config
-from airl_torchrl.transfer import check_transfer_config
+from airl_torchrl.configs import parse_composed
 
 ROOT = Path(__file__).resolve().parents[1]
 OWNED_ELSEWHERE = {"quickstart"}  # the README's main job, tested with it
@@ -29,10 +27,10 @@ TINY = {"trainer.total_steps": 200, "trainer.warmup_steps": 100, "trainer.eval_e
 
 
 def recipes() -> dict[str, Path]:
-    """config name -> the recipe script whose @hydra.main uses it."""
+    """config name -> the recipe script whose hydra app uses it."""
     found = {}
     for script in sorted((ROOT / "recipes").glob("*.py")):
-        m = re.search(r'@hydra\.main\([^)]*config_name="(\w+)"', script.read_text())
+        m = re.search(r'hydra_main\(config_name="(\w+)"', script.read_text())
         if m:
             found[m.group(1)] = script
     return found
@@ -153,17 +151,13 @@ def test_sweep_file_parameters_are_valid_overrides_of_its_recipe(path, monkeypat
     runs = sweep_runs(spec)
     assert len(runs) == len({tuple(r) for r in runs}) > 1
     for overrides in runs:
-        cfg = to_dict(compose(config_name, overrides))
-        assert cfg["run_dir"].endswith(f"{path.stem}/abc123")
-        assert len(cfg["seeds"]) == 1  # one wandb run per process
-        validate_rl_config(cfg)
-        if "discriminator" in cfg:
-            discriminator_config(cfg["discriminator"])
-        if "transfer" in cfg:
-            check_transfer_config(cfg)
-            assert Path(cfg["transfer"]["reward"] or ROOT).exists()
-        if "variants" in cfg:
-            assert set(cfg["only"]) <= set(cfg["variants"])
+        cfg = parse_composed(compose(config_name, overrides))  # checked as the recipe checks it
+        assert cfg.run_dir.endswith(f"{path.stem}/abc123")
+        assert len(cfg.seeds) == 1  # one wandb run per process
+        if hasattr(cfg, "transfer"):
+            assert Path(cfg.transfer.reward or ROOT).exists()
+        if hasattr(cfg, "variants"):
+            assert set(cfg.only) <= set(cfg.variants)
 
 
 def test_wandb_is_offline_by_default_and_online_under_a_sweep_agent(monkeypatch):

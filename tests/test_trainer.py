@@ -160,7 +160,7 @@ def test_non_finite_reward_stops_the_run_naming_it_and_saves_the_last_good_state
         return r * float("nan") if len(calls) >= 30 else r
 
     trainer.replay_buffer.append_transform(LearnedReward(reward))
-    with pytest.raises(DivergenceError, match=r"non-finite reward in SACLoss at update 29 at env "
+    with pytest.raises(DivergenceError, match=r"non-finite reward in FastSACLoss at update 29 at env "
                                               r"step 129; last good state: .*checkpoint_last_good.pt"):
         trainer.train()
     state = load_checkpoint(tmp_path / "checkpoint_last_good.pt")
@@ -174,7 +174,7 @@ def test_non_finite_loss_names_the_loss(tmp_path):
     trainer = small_trainer(tmp_path, logger=False)
     batch = trainer.env.rollout(40)
     batch["observation"][3, 0] = float("inf")
-    with pytest.raises(DivergenceError, match="non-finite loss_(actor|qvalue) in SACLoss at update 0"):
+    with pytest.raises(DivergenceError, match="non-finite loss_(actor|qvalue) in FastSACLoss at update 0"):
         trainer.agent.update(batch)
 
 
@@ -215,34 +215,30 @@ def test_one_check_for_many_quantities_names_the_first_non_finite():
     assert not err.value.state_is_good
 
 
-def test_config_sections_take_integral_floats_and_refuse_other_types():
-    """trainer.total_steps=1e6 (a float to the config parser) is the integer 1,000,000; a
-    fractional value for an integer option, or a string for a number, names its key."""
-    from airl_torchrl.experiment import trainer_config
-
-    cfg = trainer_config({"total_steps": 1e6, "utd_ratio": 1})
-    assert cfg.total_steps == 1_000_000 and isinstance(cfg.total_steps, int)
-    assert cfg.utd_ratio == 1.0
-    with pytest.raises(ValueError, match=r"trainer\.eval_every must be an integer, got 2.5"):
-        trainer_config({"eval_every": 2.5})
-    with pytest.raises(ValueError, match=r"trainer\.progress must be true or false, got 'yes'"):
-        trainer_config({"progress": "yes"})
-    with pytest.raises(ValueError, match=r"trainer\.checkpoint_every must be an integer or null"):
-        trainer_config({"checkpoint_every": "often"})
-    # a ListConfig or an array holds a list option as well as a list does
-    from omegaconf import OmegaConf
+def test_config_sections_are_type_checked_naming_the_key():
+    """The schema's types hold: a float for an integer option, or a word for a number, is
+    refused naming its key (OmegaConf's conversions: 10 and "10" are integers, "yes" / "no"
+    are booleans); the dataclass' own value checks name the section too."""
     import numpy as np
-    from airl_torchrl.agents import agent_config_from_dict
-    from airl_torchrl.config_check import integer
+    from omegaconf import OmegaConf
 
+    from airl_torchrl.agents import agent_config_from_dict
+    from airl_torchrl.configs import parse_config
+
+    def trainer(values):
+        return parse_config(TrainerConfig, values, "trainer.")
+
+    assert trainer({"total_steps": "1000", "utd_ratio": 1}).total_steps == 1000
+    assert trainer({"progress": "no"}).progress is False
+    for values, key in (({"total_steps": 1e6}, "total_steps"), ({"eval_every": 2.5}, "eval_every"),
+                        ({"checkpoint_every": "often"}, "checkpoint_every")):
+        with pytest.raises(ValueError, match=rf"^trainer\.{key}: Value .* could not be converted to Integer"):
+            trainer(values)
+    with pytest.raises(ValueError, match=r"^trainer\.buffer_size \(10\) must be at least"):
+        trainer({"buffer_size": 10, "batch_size": 20})
+    # a ListConfig or an array holds a list option as well as a list does
     assert agent_config_from_dict(OmegaConf.create({"hidden": [64, 64]})).hidden == (64, 64)
     assert list(agent_config_from_dict({"obs_loc": np.zeros(2), "obs_scale": np.ones(2)}).obs_loc) == [0, 0]
-    assert integer({"n": 1e2}, "n", 0) == 100
-    with pytest.raises(ValueError, match=r"demos\.n must be an integer >= 1, got 0.5"):
-        integer({"n": 0.5}, "n", 1, "demos.")
-    # the dataclass' own value checks name the section too
-    with pytest.raises(ValueError, match=r"^trainer\.buffer_size \(10\) must be at least"):
-        trainer_config({"buffer_size": 10, "batch_size": 20})
 
 
 def test_the_progress_bar_ends_on_the_final_evaluation(tmp_path, capsys):

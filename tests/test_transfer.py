@@ -104,12 +104,12 @@ def test_reward_artifact_of_another_observation_shape_is_rejected(tmp_path):
 
 
 def test_transfer_config_traps_are_errors(tmp_path):
-    from airl_torchrl.transfer import check_transfer_config
+    from airl_torchrl.configs import TransferRunConfig, parse_config
 
-    with pytest.raises(ValueError, match="unknown transfer options.*random_starts"):
-        check_transfer_config(transfer_cfg(tmp_path, "+transfer.random_starts=true"))
+    with pytest.raises(ValueError, match="transfer.random_starts: Key 'random_starts' not in 'TransferSection'"):
+        parse_config(TransferRunConfig, transfer_cfg(tmp_path, "+transfer.random_starts=true"))
     with pytest.raises(ValueError, match="need an MCP actor"):
-        check_transfer_config(transfer_cfg(tmp_path, "transfer.mcp_train=gating"))
+        parse_config(TransferRunConfig, transfer_cfg(tmp_path, "transfer.mcp_train=gating"))
 
 
 def test_top_level_trainer_settings_reach_the_transfer_stage(tmp_path):

@@ -149,3 +149,75 @@ def test_frozen_module_and_bad_reward_shape():
     env = make_env("PointMazeLeft-v0", seed=0)
     with pytest.raises(ValueError, match="shape"):
         bad(env.rollout(3))
+
+
+# ------------------------------------------------------------------ batched envs, partial resets
+def _step_until(env, td, cond, limit=500):
+    """Step ``env`` with random actions (step_and_maybe_reset) until ``cond(data)``."""
+    for _ in range(limit):
+        data, td = env.step_and_maybe_reset(env.rand_action(td))
+        if cond(data):
+            return data, td
+    raise AssertionError("condition never met")
+
+
+@pytest.mark.parametrize("where", ["inside", "outside"])
+def test_absorbing_state_on_a_batched_env_with_partial_resets(where):
+    """In each env of a SerialEnv (make_env's num_envs) or on the batched env itself: an env
+    that terminates goes to s_a, then s_a -> s_a ends it by truncation and it alone is reset;
+    the other env's episode goes on. A partial reset leaves an absorbing env absorbing."""
+    from torchrl.envs import GymEnv, SerialEnv, TransformedEnv
+
+    torch.manual_seed(0)
+    if where == "inside":
+        env = make_env("InvertedPendulum-v5", seed=0, num_envs=2, transforms=[AbsorbingState()])
+    else:
+        env = TransformedEnv(SerialEnv(2, lambda: GymEnv("InvertedPendulum-v5")), AbsorbingState())
+        env.set_seed(0)
+    td = env.reset()
+
+    def one_absorbing(data):  # exactly one env has just entered s_a
+        return int(data["next", "observation"][:, -1].sum()) == 1 and not data["observation"][:, -1].any()
+
+    data, td = _step_until(env, td, one_absorbing)
+    i = int(data["next", "observation"][:, -1].argmax())
+    other = 1 - i
+    assert not data["next", "terminated"].any() and not data["next", "done"].any()
+    # a reset of the other env alone keeps env i in s_a, with its count
+    partial = td.clone()
+    partial["_reset"] = torch.tensor([other == 0, other == 1]).reshape(2, 1)
+    reset = env.reset(partial)
+    assert reset["observation"][i, -1] == 1 and reset["observation"][other, -1] == 0
+    assert reset["absorbing_count"][i].item() == td["absorbing_count"][i].item()
+    # s_a -> s_a, then the episode ends by truncation for env i only
+    data, td = env.step_and_maybe_reset(env.rand_action(td))
+    assert data["observation"][i, -1] == 1 and data["next", "observation"][i, -1] == 1
+    assert data["next", "truncated"][i].item() and not data["next", "terminated"].any()
+    assert data["next", "reward"][i].item() == 0.0
+    assert td["observation"][i, -1] == 0  # env i starts afresh
+    if not data["next", "done"][other].item():
+        assert data["next", "observation"][other, -1] == 0
+        torch.testing.assert_close(td["observation"][other], data["next", "observation"][other])
+    env.close()
+
+
+def test_learned_reward_on_a_batched_env_scores_each_envs_transitions():
+    """Env mode on make_env's num_envs=2: every step's reward is the learned reward of that
+    env's own transition, across the resets of one env while the other goes on."""
+    reward_module = torch.nn.Linear(5, 1)
+    lr = lambda i: [AbsorbingState(), LearnedReward(  # noqa: E731
+        lambda td: reward_module(td["observation"]), frozen=True)]
+    env = make_env("InvertedPendulum-v5", seed=0, num_envs=2, transforms=lr)
+    torch.manual_seed(1)
+    data = env.rollout(120, break_when_any_done=False)
+    assert data["next", "done"].any(-1).any()  # an env was reset on the way
+    with torch.no_grad():
+        torch.testing.assert_close(data["next", "reward"], reward_module(data["observation"]))
+    env.close()
+
+
+def test_batched_env_inputs_are_checked():
+    with pytest.raises(ValueError, match="num_envs must be a positive integer"):
+        make_env("Pendulum-v1", num_envs=0)
+    with pytest.raises(ValueError, match="batched must be one of"):
+        make_env("Pendulum-v1", num_envs=2, batched="threads")

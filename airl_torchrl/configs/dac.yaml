@@ -1,19 +1,16 @@
 # DAC (thesis 3.1, 3.3.2): binary discriminator 2 x 100 tanh, TD3 generator 400-300 (or SAC:
-# agent=sac settings), absorbing states, gradient penalty, one discriminator and one generator
-# update per env step. Adam 1e-3 for every network.
+# agent.algorithm=sac agent.hidden=[256,256]), absorbing states, gradient penalty, one
+# discriminator and one generator update per env step. Adam 1e-3 for every network.
 defaults:
   - off_policy_airl
   - _self_
 agent:
   algorithm: td3
-  lr: 1.0e-3
   hidden: [400, 300]
-  actor_every: 2
 discriminator:
   method: dac
 trainer:
   schedule: step
-  batch_size: 256
 logger:
   group: dac
 run_dir: runs/dac/${env.id}

@@ -3,19 +3,14 @@
 # and a plot at the end. Budgets sized for <= 15 minutes on 2 CPU cores, setup included
 # (docs/quickstart.md has the measured figures). smoke=true: a few hundred steps (CI).
 defaults:
-  - transfer
+  - quickstart_schema
+  - override hydra/launcher: local   # multirun (-m): local parallel processes; or slurm, basic
   - _self_
-smoke: false
-seeds: [0]
 threads: 2          # torch intra-op threads: both cores of a 2-core machine
-agent:
-  fused_optimizer: true
 trainer:
   total_steps: 15000
   warmup_steps: 3000
   eval_every: 2500
-  eval_episodes: 10
-  collector: lean  # the Collector's transitions, the gymnasium env stepped directly (docs/performance.md)
   save_buffer: false
 transfer:
   trainer:
@@ -24,3 +19,12 @@ transfer:
 logger:
   group: quickstart
 run_dir: runs/quickstart/${now:%Y%m%d-%H%M%S}
+hydra:
+  run:
+    dir: ${run_dir}
+  sweep:                  # multirun: each job's run_dir is its folder ${hydra.sweep.dir}/<job number>
+    dir: runs/multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  output_subdir: null
+  job:
+    chdir: false

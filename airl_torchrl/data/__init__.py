@@ -10,3 +10,4 @@ from airl_torchrl.data.demonstrations import (  # noqa: F401
     save_demonstrations,
     validate_ted,
 )
+from airl_torchrl.data.replay import make_replay_buffer  # noqa: F401

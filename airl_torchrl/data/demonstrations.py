@@ -13,7 +13,6 @@ import json
 import os
 import platform
 import shutil
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -24,7 +23,7 @@ from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from airl_torchrl.data.lean_buffer import make_replay_buffer
+from airl_torchrl.data.replay import make_replay_buffer
 from airl_torchrl.envs import env_shapes
 from airl_torchrl.io import CorruptFileError, atomic_write_json, sha256_file
 
@@ -62,11 +61,10 @@ class Demonstrations:
 
     def replay_buffer(self, batch_size: int, transform=None,
                       device: str | torch.device = "cpu",
-                      keys: Sequence | None = None, kind: str = "torchrl") -> TensorDictReplayBuffer:
+                      keys: Sequence | None = None) -> TensorDictReplayBuffer:
         """The demonstrations as a TorchRL replay buffer (loaded into memory); ``keys``: only
         these entries (those present; ValueError if none is), e.g. what a discriminator reads,
-        so that a sampled batch gathers fewer leaves; ``kind``: TorchRL's buffer or the lean one
-        (:func:`~airl_torchrl.data.lean_buffer.make_replay_buffer`: the same draws)."""
+        so that a sampled batch gathers fewer leaves."""
         if batch_size <= 0:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
         data = self.data
@@ -75,7 +73,7 @@ class Demonstrations:
             if data.is_empty():
                 raise ValueError(f"none of the keys {list(keys)} is in the demonstrations")
         data = data.to_tensordict()  # an in-memory copy
-        rb = make_replay_buffer(self.num_transitions, batch_size, device, kind, transform)
+        rb = make_replay_buffer(self.num_transitions, batch_size, device, transform)
         rb.extend(data)
         return rb
 

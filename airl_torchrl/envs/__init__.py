@@ -5,7 +5,9 @@ Importing this module registers ``PointMazeLeft-v0``, ``PointMazeRight-v0``, ``C
 """
 from __future__ import annotations
 
-from typing import Sequence
+import copy
+import functools
+from typing import Callable, Sequence
 
 import gymnasium as gym
 import torch
@@ -15,7 +17,9 @@ from torchrl.envs import (
     EnvBase,
     GymEnv,
     InitTracker,
+    ParallelEnv,
     RewardSum,
+    SerialEnv,
     StepCounter,
     Transform,
     TransformedEnv,
@@ -57,37 +61,77 @@ def check_env_id(env_id: str) -> None:
         )
 
 
+BATCHED = ("serial", "parallel")
+Transforms = Sequence[Transform] | Callable[[int], Sequence[Transform]]
+
+
 def make_env(
     env_id: str,
     seed: int | None = None,
     device: str | torch.device = "cpu",
-    transforms: Sequence[Transform] = (),
+    transforms: Transforms = (),
+    num_envs: int = 1,
+    batched: str = "serial",
     **gym_kwargs,
-) -> TransformedEnv:
+) -> EnvBase:
     """Build a TorchRL env: float32 observations, step counting, episode-return tracking
     (``episode_reward``) and init tracking (``is_init``). Time limits are truncations.
 
     ``transforms`` (e.g. ``AbsorbingState``, ``LearnedReward``) come right after the float
     conversion, so step counting and ``episode_reward`` see what they produce.
+
+    ``num_envs > 1``: a TorchRL batched env (``SerialEnv``, or ``ParallelEnv`` with
+    ``batched="parallel"``: one worker process each) of ``num_envs`` such envs, each with its
+    own transforms (an env resets on its own when its episode ends): ``transforms`` is then
+    either a callable ``i -> transforms of env i`` or a sequence, deep-copied for each env.
+    With ``seed`` the envs are seeded ``seed``, ``seed + 1``, ... Close a batched env
+    (``env.close()``) to stop its workers.
     """
     check_env_id(env_id)
-    base: EnvBase = GymEnv(env_id, device=device, **gym_kwargs)
-    env = TransformedEnv(
-        base,
-        Compose(DoubleToFloat(), *transforms, StepCounter(), RewardSum(), InitTracker()),
-    )
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"env.num_envs must be a positive integer, got {num_envs!r}")
+    if batched not in BATCHED:
+        raise ValueError(f"env.batched must be one of {BATCHED}, got {batched!r}")
+    if num_envs == 1:
+        if callable(transforms):
+            transforms = transforms(0)
+        base: EnvBase = GymEnv(env_id, device=device, **gym_kwargs)
+        env = TransformedEnv(
+            base,
+            Compose(DoubleToFloat(), *transforms, StepCounter(), RewardSum(), InitTracker()),
+        )
+    else:
+        # the transforms are made when a worker makes its env (a batched env may make its
+        # envs more than once: to read their specs, then to run them)
+        per_env = transforms if callable(transforms) else _copies(list(transforms))
+        makers = [functools.partial(make_env, env_id, device=device,
+                                    transforms=functools.partial(_env_i, per_env, i), **gym_kwargs)
+                  for i in range(num_envs)]
+        cls = ParallelEnv if batched == "parallel" else SerialEnv
+        env = cls(num_envs, makers, device=device)
     if seed is not None:
         env.set_seed(int(seed))
     return env
 
 
+def _copies(transforms: list[Transform]) -> Callable[[int], list[Transform]]:
+    return lambda i: copy.deepcopy(transforms)
+
+
+def _env_i(per_env: Callable[[int], Sequence[Transform]], i: int, _: int) -> list[Transform]:
+    """Env ``i``'s transforms (``make_env`` with one env calls its factory with 0)."""
+    return list(per_env(i))
+
+
 def env_shapes(env: EnvBase) -> dict:
-    """Observation and action shapes of a TorchRL env (for dataset and artifact checks)."""
+    """Observation and action shapes of one env of a TorchRL env, batched or not (for dataset
+    and artifact checks): a batched env's batch dimensions are left out."""
+    nb = env.batch_dims
     return {
-        "observation": tuple(env.observation_spec["observation"].shape),
-        "action": tuple(env.action_spec.shape),
+        "observation": tuple(env.observation_spec["observation"].shape[nb:]),
+        "action": tuple(env.action_spec.shape[nb:]),
     }
 
 
-__all__ = ["make_env", "env_shapes", "register_airl_envs", "check_env_id", "KNOWN_ENVS",
+__all__ = ["make_env", "env_shapes", "register_airl_envs", "check_env_id", "KNOWN_ENVS", "BATCHED",
            "UnknownEnvError", "MUJOCO_TASKS", "AIRL_TASKS", "QUICK_TASKS"]

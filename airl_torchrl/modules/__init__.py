@@ -2,14 +2,12 @@
 from airl_torchrl.modules.networks import (  # noqa: F401
     ObsNorm,
     find_obs_norm,
-    has_closed_form_input_grad,
     make_deterministic_actor,
     make_gaussian_exploration,
     make_mlp,
     make_qvalue,
     make_state_value,
     make_tanh_gaussian_actor,
-    mlp_with_input_grad,
 )
 from airl_torchrl.modules.discriminators import AIRLDiscriminator, DACDiscriminator  # noqa: F401
 from airl_torchrl.modules.mcp import (  # noqa: F401

@@ -9,10 +9,8 @@ learned. gamma must be the generator's gamma.
 DAC: logit D(s, a) = MLP([s, a]) with 2 x 100 tanh units (thesis 3.3.2).
 
 Both expose ``inputs(obs, act, next_obs)`` (the tensors a gradient penalty interpolates) and
-``score(*inputs, terminated)`` (the trainable part of the logit: DAC's MLP output, AIRL's f),
-and ``score_and_input_grads`` (the score and its input gradient written out, for tanh / ReLU
-MLPs: ``closed_form_input_grads``), which spares the gradient penalty a double backward.
-With ``absorbing=True`` the action of an absorbing state (last observation entry 1) is masked
+``score(*inputs, terminated)`` (the trainable part of the logit: DAC's MLP output, AIRL's f);
+the logit itself (score - log pi for AIRL) is the loss' (:mod:`airl_torchrl.objectives`). With ``absorbing=True`` the action of an absorbing state (last observation entry 1) is masked
 to zero, for expert and policy data alike.
 """
 from __future__ import annotations
@@ -22,12 +20,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from airl_torchrl.modules.networks import (
-    has_closed_form_input_grad,
-    make_mlp,
-    mlp_with_input_grad,
-    normalize_obs,
-)
+from airl_torchrl.modules.networks import make_mlp, normalize_obs
 from airl_torchrl.transforms.absorbing import absorbing_indicator
 
 REWARD_INPUTS = ("state", "state_action")
@@ -49,18 +42,6 @@ class DACDiscriminator(nn.Module):
 
     def score(self, obs, act, terminated=None) -> torch.Tensor:
         return self.net(torch.cat([obs, act], -1))
-
-    @property
-    def closed_form_input_grads(self) -> bool:
-        return has_closed_form_input_grad(self.net)
-
-    def score_and_input_grads(self, obs, act, terminated=None):
-        """score and (d score/d obs, d score/d act), without autograd (gradient penalty)."""
-        y, grad = mlp_with_input_grad(self.net, torch.cat([obs, act], -1))
-        return y, tuple(grad.split([obs.shape[-1], act.shape[-1]], -1))
-
-    def logits(self, obs, act, next_obs=None, terminated=None, log_pi=None) -> torch.Tensor:
-        return self.score(*self.inputs(obs, act))
 
 
 class AIRLDiscriminator(nn.Module):
@@ -132,30 +113,6 @@ class AIRLDiscriminator(nn.Module):
         h_s, h_next = self.h(torch.stack([obs, next_obs])).unbind(0)  # one V_omega pass for both
         return self.g(obs, act) + self.gamma * not_terminal * h_next - h_s
 
-    @property
-    def closed_form_input_grads(self) -> bool:
-        return has_closed_form_input_grad(self.g_net) and has_closed_form_input_grad(self.h_net)
-
-    def score_and_input_grads(self, obs, act, next_obs, terminated):
-        """f (as :meth:`score`) and its gradient with respect to (obs, act, next_obs), written
-        out (no autograd; the gradient penalty's). With ``normalize_obs`` the gradients are in
-        the normalised coordinates, the ones :meth:`input_scales` maps autograd's to; the action
-        entry is None for a state-only r_psi (f does not read it):
-            df/ds = grad g(s) - grad h(s),  df/da = grad_a g(s, a),  df/ds' = gamma (1 - t) grad h(s')."""
-        not_terminal = 1.0 - terminated.to(obs.dtype)
-        h_both, dh_both = mlp_with_input_grad(self.h_net, self._norm(torch.stack([obs, next_obs])))
-        (h_s, h_next), (dh_s, dh_next) = h_both.unbind(0), dh_both.unbind(0)
-        if self.reward_input == "state_action":
-            g, dg = mlp_with_input_grad(self.g_net, torch.cat([self._norm(obs), act], -1))
-            dg_s, dg_a = dg.split([obs.shape[-1], act.shape[-1]], -1)
-        else:
-            (g, dg_s), dg_a = mlp_with_input_grad(self.g_net, self._norm(obs)), None
-        f = g + self.gamma * not_terminal * h_next - h_s
-        return f, (dg_s - dh_s, dg_a, self.gamma * not_terminal * dh_next)
-
     def f(self, obs, act, next_obs, terminated) -> torch.Tensor:
+        """f of raw transitions: :meth:`score` of :meth:`inputs` (absorbing actions masked)."""
         return self.score(*self.inputs(obs, act, next_obs), terminated)
-
-    def logits(self, obs, act, next_obs, terminated, log_pi) -> torch.Tensor:
-        """logit D = f - log pi(a|s)   (eq. 3.1)."""
-        return self.f(obs, act, next_obs, terminated) - log_pi

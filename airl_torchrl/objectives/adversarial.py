@@ -14,9 +14,9 @@ x_hat = alpha x_E + (1 - alpha) x_pi, alpha ~ U(0, 1) per sample,
     L_gp = lambda * E[(||grad_x_hat score(x_hat)||_2 - 1)^2],
 where score is the trainable part of the logit (DAC: the MLP; AIRL: f), and the gradient is
 taken in the discriminator's normalised input coordinates when it normalises
-(``input_scales``). For tanh / ReLU MLPs the gradient is written out
-(``score_and_input_grads``: same value, one backward instead of a double backward, which
-``torch.compile`` cannot trace); ``closed_form_gp=False`` uses autograd's double backward.
+(``input_scales``). The input gradient is ``torch.func.grad``'s: the same value as
+``autograd.grad(..., create_graph=True)``, and ``torch.compile`` traces it (it cannot trace
+the double backward), so a compiled discriminator update keeps the penalty.
 """
 from __future__ import annotations
 
@@ -53,17 +53,12 @@ class AdversarialLoss(LossModule):
     out_keys = ["loss_discriminator", "loss_gradient_penalty", "accuracy_expert",
                 "accuracy_policy", "d_expert", "d_policy"]
 
-    def __init__(self, discriminator: nn.Module, *, gp_weight: float = 10.0,
-                 closed_form_gp: bool = True):
+    def __init__(self, discriminator: nn.Module, *, gp_weight: float = 10.0):
         super().__init__()
         if gp_weight < 0:
             raise ValueError(f"gp_weight must be >= 0, got {gp_weight}")
         self.discriminator = discriminator
         self.gp_weight = float(gp_weight)
-        # the penalty's input gradient written out where the discriminator can (tanh / ReLU
-        # MLPs): the same value without a double backward, so the update can be compiled
-        self.closed_form_gp = bool(closed_form_gp) and getattr(
-            discriminator, "closed_form_input_grads", False)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -135,10 +130,13 @@ class AdversarialLoss(LossModule):
             raise ValueError(f"{name}: terminated must have shape {tuple(batch) + (1,)}"
                              f", got {tuple(terminated.shape)}")
 
+    def _logits(self, inputs, terminated) -> torch.Tensor:
+        """logit D = score - log pi(a|s) (DAC: log pi = 0) of the discriminator's inputs."""
+        return self.discriminator.score(*inputs, terminated) - self.log_pi(inputs[0], inputs[1])
+
     def logits(self, td: TensorDictBase) -> torch.Tensor:
         """logit D for a batch of transitions."""
-        inputs, terminated = self._unpack(td)
-        return self.discriminator.score(*inputs, terminated) - self.log_pi(inputs[0], inputs[1])
+        return self._logits(*self._unpack(td))
 
     def gradient_penalty(self, inputs_e, inputs_p, term_e, term_p) -> torch.Tensor:
         alpha = torch.rand(inputs_e[0].shape[0], 1, device=inputs_e[0].device)
@@ -146,22 +144,14 @@ class AdversarialLoss(LossModule):
         # a mix nearer an absorbing end (indicator > 0.5) is read as absorbing too, like its
         # flags: with normalize_obs its state is then not normalised
         mix = [(alpha * xe + (1 - alpha) * xp).detach() for xe, xp in zip(inputs_e, inputs_p)]
-        if self.closed_form_gp:  # already in the discriminator's normalised coordinates
-            grads = self.discriminator.score_and_input_grads(*mix, terminated)[1]
-            scales = (1.0,) * len(grads)
-        else:
-            create_graph = torch.is_grad_enabled()  # also usable for diagnostics under no_grad
-            with torch.enable_grad():
-                mix = [x.requires_grad_(True) for x in mix]
-                score = self.discriminator.score(*mix, terminated)
-                grads = torch.autograd.grad(score.sum(), mix, create_graph=create_graph,
-                                            allow_unused=True)
-            # in the discriminator's normalised coordinates, where it has them (chain rule)
-            input_scales = getattr(self.discriminator, "input_scales", None)
-            scales = input_scales(*mix) if input_scales is not None else (1.0,) * len(grads)
+        # rows are independent, so the gradient of the summed score is each row's own
+        grads = torch.func.grad(lambda *x: self.discriminator.score(*x, terminated).sum(),
+                                argnums=tuple(range(len(mix))))(*mix)
+        # in the discriminator's normalised coordinates, where it has them (chain rule)
+        input_scales = getattr(self.discriminator, "input_scales", None)
+        scales = input_scales(*mix) if input_scales is not None else (1.0,) * len(grads)
         # inputs the score does not use (the action of a state-only r_psi) have zero gradient
-        norm = torch.sqrt(sum((g * s).pow(2).sum(-1) for g, s in zip(grads, scales)
-                              if g is not None) + 1e-12)
+        norm = torch.sqrt(sum((g * s).pow(2).sum(-1) for g, s in zip(grads, scales)) + 1e-12)
         return self.gp_weight * (norm - 1).pow(2).mean()
 
     def _halves(self, tensordict: TensorDictBase):
@@ -195,8 +185,7 @@ class AdversarialLoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         expert, inputs_e, term_e, inputs_p, term_p, both = self._halves(tensordict)
-        logit = (self.discriminator.score(*both, torch.cat([term_e, term_p]))
-                 - self.log_pi(both[0], both[1]))
+        logit = self._logits(both, torch.cat([term_e, term_p]))
         logit_e, logit_p = logit.split([inputs_e[0].shape[0], inputs_p[0].shape[0]])
         bce_e = F.binary_cross_entropy_with_logits(logit_e, torch.ones_like(logit_e), reduction="none")
         bce_p = F.binary_cross_entropy_with_logits(logit_p, torch.zeros_like(logit_p), reduction="none")
@@ -213,53 +202,3 @@ class AdversarialLoss(LossModule):
         return {"accuracy_expert": (logit_e > 0).float().mean(),
                 "accuracy_policy": (logit_p < 0).float().mean(),
                 "d_expert": torch.sigmoid(logit_e).mean(), "d_policy": torch.sigmoid(logit_p).mean()}
-
-    # ------------------------------------------------------------------ hand-derived gradients
-    def _score_parts(self, both, terminated, mix, terminated_mix):
-        """Subclasses: ``(score, input_grads, backward)`` of the discriminator's nets on the
-        batch ``both`` (expert then policy rows) and, unless ``mix`` is None, the penalty's
-        input gradients at ``mix``; ``backward(d_score, d_input_grads)`` sets the parameters'
-        ``.grad`` (:class:`~airl_torchrl.modules.networks.MLPPenaltyGrads`)."""
-        raise NotImplementedError(f"{type(self).__name__} has no hand-derived gradients")
-
-    @torch.no_grad()
-    def forward_backward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """:meth:`forward`'s losses with the discriminator's parameter gradients written out
-        instead of autograd's (``discriminator.backward=manual``; the closed-form penalty's
-        networks: Tanh / ReLU MLPs). Adds the gradients of ``loss_discriminator +
-        loss_gradient_penalty`` to the parameters' ``.grad``, as ``backward()`` does; the same
-        draws as :meth:`forward`. The cotangents:
-            d BCE / d logit = w (sigmoid(logit) - 1) / B (expert),  sigmoid(logit) / B (policy),
-            d L_gp / d grad_x = 2 lambda (||grad|| - 1) grad / (||grad|| B)."""
-        if not getattr(self.discriminator, "closed_form_input_grads", False):
-            raise ValueError("forward_backward writes out the gradients of Tanh or ReLU MLPs; "
-                             f"{type(self.discriminator).__name__} has other layers")
-        expert, inputs_e, term_e, inputs_p, term_p, both = self._halves(tensordict)
-        n = inputs_e[0].shape[0]
-        log_pi = self.log_pi(both[0], both[1])
-        mix = term_mix = None
-        if self.gp_weight > 0:  # drawn where gradient_penalty draws it
-            alpha = torch.rand(n, 1, device=both[0].device)
-            term_mix = torch.where(alpha > 0.5, term_e, term_p)
-            mix = [alpha * xe + (1 - alpha) * xp for xe, xp in zip(inputs_e, inputs_p)]
-        score, grads, backward = self._score_parts(both, torch.cat([term_e, term_p]), mix, term_mix)
-        logit = score - log_pi
-        logit_e, logit_p = logit.split([n, n])
-        w = self._expert_weight(expert, n)
-        bce_e = F.binary_cross_entropy_with_logits(logit_e, torch.ones_like(logit_e), reduction="none")
-        bce_p = F.binary_cross_entropy_with_logits(logit_p, torch.zeros_like(logit_p), reduction="none")
-        d_logit_e = torch.sigmoid(logit_e) - 1
-        if w is not None:
-            bce_e, d_logit_e = bce_e * w, d_logit_e * w
-        loss = bce_e.mean() + bce_p.mean()
-        d_score = torch.cat([d_logit_e, torch.sigmoid(logit_p)]) / n
-        gp, d_grads = torch.zeros((), device=logit.device), None
-        if mix is not None:
-            norm = torch.sqrt(sum(g.pow(2).sum(-1, keepdim=True) for g in grads if g is not None)
-                              + 1e-12)
-            gp = self.gp_weight * (norm - 1).pow(2).mean()
-            c = 2 * self.gp_weight * (norm - 1) / (norm * n)
-            d_grads = tuple(None if g is None else c * g for g in grads)
-        backward(d_score, d_grads)
-        return TensorDict({"loss_discriminator": loss, "loss_gradient_penalty": gp,
-                           **self._diagnostics(logit_e, logit_p)}, [])

@@ -24,7 +24,6 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.modules import ProbabilisticActor
 
 from airl_torchrl.modules.discriminators import AIRLDiscriminator
-from airl_torchrl.modules.networks import MLPPenaltyGrads
 from airl_torchrl.objectives.adversarial import AdversarialLoss
 
 GENERATOR_REWARDS = ("airl", "reward_net")
@@ -64,9 +63,8 @@ class AIRLLoss(AdversarialLoss):
                  action_low: torch.Tensor | float | None = None,
                  action_high: torch.Tensor | float | None = None,
                  action_clamp_eps: float = 1e-4,
-                 policy_log_prob: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
-                 closed_form_gp: bool = True):
-        super().__init__(discriminator, gp_weight=gp_weight, closed_form_gp=closed_form_gp)
+                 policy_log_prob: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None):
+        super().__init__(discriminator, gp_weight=gp_weight)
         if generator_reward not in GENERATOR_REWARDS:
             raise ValueError(f"generator_reward must be one of {GENERATOR_REWARDS}, "
                              f"got {generator_reward!r}")
@@ -89,54 +87,11 @@ class AIRLLoss(AdversarialLoss):
         dist = self.actor.get_dist(TensorDict({obs_key: obs}, obs.shape[:-1]))
         return dist.log_prob(act).unsqueeze(-1)
 
-    def _score_parts(self, both, terminated, mix, terminated_mix):
-        """f = g + gamma (1 - t) h(s') - h(s) on the batch (one g pass, one h pass over s, s' and
-        the penalty's points) and df/d(s, a, s') at the penalty's points (normalised coordinates,
-        as ``score_and_input_grads``): df/ds = grad g - grad h(s), df/ds' = gamma (1 - t) grad h(s')."""
-        disc, gamma = self.discriminator, self.discriminator.gamma
-        (s, a, s_next), m = both, both[0].shape[0]  # m = expert + policy rows
-        g_rows, h_rows = [s], [s, s_next]
-        if mix is not None:
-            g_rows.append(mix[0])
-            h_rows += [mix[0], mix[2]]
-        g_in = disc._norm(torch.cat(g_rows))
-        state_action = disc.reward_input == "state_action"
-        if state_action:
-            g_in = torch.cat([g_in, torch.cat([a] if mix is None else [a, mix[1]])], -1)
-        n = 0 if mix is None else mix[0].shape[0]  # the penalty's rows come last
-        g = MLPPenaltyGrads(disc.g_net, g_in, n)
-        h = MLPPenaltyGrads(disc.h_net, disc._norm(torch.cat(h_rows)), 2 * n)
-        not_terminal = 1.0 - terminated.to(s.dtype)
-        f = g.y[:m] + gamma * not_terminal * h.y[m:2 * m] - h.y[:m]
-        grads = None
-        if mix is not None:
-            n_obs = s.shape[-1]
-            not_terminal_mix = 1.0 - terminated_mix.to(s.dtype)
-            dg = g.input_grad
-            dg_s, dg_a = dg.split([n_obs, dg.shape[-1] - n_obs], -1) if state_action else (dg, None)
-            dh_s, dh_next = h.input_grad.chunk(2)
-            grads = (dg_s - dh_s, dg_a, gamma * not_terminal_mix * dh_next)
-
-        def backward(d_f, d_grads):
-            a_g, a_h = d_f, torch.cat([-d_f, gamma * not_terminal * d_f])
-            v_g, v_h = g.hs[0][:0], h.hs[0][:0]  # no penalty rows
-            if mix is not None:  # the penalty's rows carry no score cotangent
-                du_s, du_a, du_next = d_grads
-                a_g = torch.cat([a_g, d_f.new_zeros(n, 1)])
-                a_h = torch.cat([a_h, d_f.new_zeros(2 * n, 1)])
-                v_g = du_s if du_a is None else torch.cat([du_s, du_a], -1)
-                v_h = torch.cat([-du_s, gamma * not_terminal_mix * du_next])
-            g.backward(a_g, v_g)
-            h.backward(a_h, v_h)
-
-        return f, grads, backward
-
     @torch.no_grad()
     def reward(self, transitions: TensorDictBase) -> torch.Tensor:
         """The generator's reward for a batch of transitions (for ``LearnedReward``)."""
         # r_psi reads (s, a) only; f - log pi reads s' and the terminal flag too
-        (obs, act, nobs), terminated = self._unpack(transitions,
-                                                    score=self.generator_reward == "airl")
+        inputs, terminated = self._unpack(transitions, score=self.generator_reward == "airl")
         if self.generator_reward == "reward_net":
-            return self.discriminator.g(obs, act)
-        return self.discriminator.score(obs, act, nobs, terminated) - self.log_pi(obs, act)
+            return self.discriminator.g(*inputs[:2])
+        return self._logits(inputs, terminated)  # log D - log(1 - D)

@@ -10,35 +10,14 @@ import torch
 from tensordict import TensorDictBase
 
 from airl_torchrl.modules.discriminators import DACDiscriminator
-from airl_torchrl.modules.networks import MLPPenaltyGrads
 from airl_torchrl.objectives.adversarial import AdversarialLoss
 
 
 class DACLoss(AdversarialLoss):
     uses_next_observation = uses_terminated = False  # D(s, a)
 
-    def __init__(self, discriminator: DACDiscriminator, *, gp_weight: float = 10.0,
-                 closed_form_gp: bool = True):
-        super().__init__(discriminator, gp_weight=gp_weight, closed_form_gp=closed_form_gp)
-
-    def _score_parts(self, both, terminated, mix, terminated_mix):
-        """The MLP on [s, a] over the batch and the penalty's points, one pass."""
-        m, n_obs = both[0].shape[0], both[0].shape[-1]
-        x = torch.cat(both, -1)
-        if mix is not None:
-            x = torch.cat([x, torch.cat(mix, -1)])
-        n = 0 if mix is None else mix[0].shape[0]  # the penalty's rows come last
-        net = MLPPenaltyGrads(self.discriminator.net, x, n)
-        grads = None if mix is None else tuple(net.input_grad.split([n_obs, x.shape[-1] - n_obs], -1))
-
-        def backward(d_score, d_grads):
-            v = x[:0]  # no penalty rows
-            if mix is not None:  # the penalty's rows carry no score cotangent
-                d_score = torch.cat([d_score, d_score.new_zeros(n, 1)])
-                v = torch.cat(d_grads, -1)
-            net.backward(d_score, v)
-
-        return net.y[:m], grads, backward
+    def __init__(self, discriminator: DACDiscriminator, *, gp_weight: float = 10.0):
+        super().__init__(discriminator, gp_weight=gp_weight)
 
     @torch.no_grad()
     def reward(self, transitions: TensorDictBase) -> torch.Tensor:

@@ -33,11 +33,10 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
-from torchrl.objectives import LossModule
+from torchrl.objectives import LossModule, SoftUpdate
 
 from airl_torchrl.modules.networks import make_qvalue, make_state_value
 from airl_torchrl.objectives._batch import key_entry, one_row_per_transition
-from airl_torchrl.objectives.targets import ForeachSoftUpdate
 
 VARIANTS = ("advantage", "q_only")
 V_HAT_TARGETS = ("q_hat", "td")
@@ -143,11 +142,11 @@ class DoublyRobustUpdate:
     def __init__(self, critic: DoublyRobustCritic, lr: float = 1e-3, tau: float = 0.005):
         self.critic = critic
         self.optimizer = torch.optim.Adam(critic.parameters(), lr=lr)
-        self.target_updater = ForeachSoftUpdate(critic, tau=tau)
+        self.target_updater = SoftUpdate(critic, tau=tau)
 
     @property
     def in_keys(self) -> list:
-        """What it reads of a batch (the trainer's buffer keeps these with store=update_keys)."""
+        """What it reads of a batch."""
         return self.critic.in_keys
 
     def __call__(self, batch: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:

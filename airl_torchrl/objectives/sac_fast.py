@@ -1,25 +1,18 @@
 """TorchRL's SAC loss with a hand-written forward: the same parameters, keys and losses as
 :class:`torchrl.objectives.SACLoss` (v2, twin critics, TD(0) target), computed with plain
-tensor ops instead of TensorDict plumbing, ``vmap`` and distribution objects.
+tensor ops instead of TensorDict plumbing, ``vmap`` and distribution objects; autograd
+differentiates it.
 
-Why: on a CPU with 256x256 networks, about 80% of a SAC step is SACLoss' forward and backward,
-and a good part of that is overhead around small matrix products (docs/performance.md). Here
-the twin critics are one batched matmul per layer on their stacked parameters, and the
-tanh-Gaussian's sample and log-probability are three lines.
+Why: on a CPU with 256x256 networks most of a SAC step is SACLoss' forward and backward, and a
+good part of that is overhead around small matrix products. Here the twin critics are one
+batched matmul per layer on their stacked parameters, and the tanh-Gaussian's sample and
+log-probability are three lines.
 
 It subclasses ``SACLoss``, so the parameter containers (``actor_network_params``, the stacked
 ``qvalue_network_params``, ``target_qvalue_network_params``, ``log_alpha``), ``SoftUpdate``,
 checkpoints and the optimizers built on them are unchanged. At construction it checks, on a
 random batch, that its functional networks give what the TorchRL modules give, so an actor or
 critic of another structure is refused instead of silently mis-read.
-
-Under bf16 autocast (``AgentConfig.bf16``) the hidden layers run in bfloat16 and the output
-layers (Q-values, the Gaussian's parameters) in float32.
-
-:meth:`FastSACLoss.forward_backward` computes the same losses and sets their gradients derived by
-hand, without autograd (``AgentConfig.backward="manual"``, the recipes' default): autograd's
-gradients to float rounding (tests/test_manual_backward.py), ~1.15x faster per update on a CPU,
-~1.2-1.5x with bf16 hidden layers (docs/performance_log.md, twelfth session).
 
 Differences from ``SACLoss``: it does not write ``td_error`` into the input batch (nothing of
 ours uses prioritized replay, and writing into the input makes a compiled update recompile);
@@ -36,7 +29,7 @@ from torch.nn import functional as F
 from torchrl.objectives import SACLoss, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
-from airl_torchrl.modules.networks import accumulate_grad, find_obs_norm, normalize_obs
+from airl_torchrl.modules.networks import find_obs_norm, normalize_obs
 from airl_torchrl.objectives._batch import batch_entry, key_entry, one_row_per_transition
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
@@ -62,21 +55,12 @@ def _normalized(obs: Tensor, norm) -> Tensor:
     return obs if norm is None else normalize_obs(obs, *norm)
 
 
-def _last_layer_fp32(x: Tensor, w: Tensor, b: Tensor, op) -> Tensor:
-    """The output layer in float32 even under bf16 autocast: Q-values and the Gaussian's
-    parameters keep fp32 precision (bf16 rounds a Q of 300 by ~1); the layer is tiny."""
-    if torch.is_autocast_enabled(x.device.type):
-        with torch.autocast(x.device.type, enabled=False):
-            return op(b.float(), x.float(), w.float())
-    return op(b, x, w)
-
-
 def mlp(x: Tensor, layers: list[tuple[Tensor, Tensor]], act) -> Tensor:
     """A plain MLP: ``act`` between layers, none after the last."""
     for w, b in layers[:-1]:
         x = act(torch.addmm(b, x, w.t()))
     w, b = layers[-1]
-    return _last_layer_fp32(x, w, b, lambda b_, x_, w_: torch.addmm(b_, x_, w_.t()))
+    return torch.addmm(b, x, w.t())
 
 
 def twin_mlp(x: Tensor, layers: list[tuple[Tensor, Tensor]], act) -> Tensor:
@@ -88,60 +72,7 @@ def twin_mlp(x: Tensor, layers: list[tuple[Tensor, Tensor]], act) -> Tensor:
     for w, b in layers[:-1]:
         x = act(torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2)))
     w, b = layers[-1]
-    return _last_layer_fp32(x, w, b,
-                            lambda b_, x_, w_: torch.baddbmm(b_.unsqueeze(1), x_, w_.transpose(1, 2)))
-
-
-# ---------------------------------------------------------------------- hand-derived gradients
-# g * d act(p) / d p, from the activation's output h (ReLU: h > 0; tanh: 1 - h^2); autograd's
-# own kernels (masked_fill_ is ~25x slower on a CPU)
-_ACTIVATION_GRADS = {"relu": lambda g, h: torch.ops.aten.threshold_backward(g, h, 0.0),
-                     "tanh": torch.ops.aten.tanh_backward}
-MANUAL_ACTIVATIONS = tuple(_ACTIVATION_GRADS)
-
-
-def _affine(x: Tensor, w: Tensor, b: Tensor) -> Tensor:
-    """x W^T + b for one network ([B, in], W [out, in]) or stacked ones ([N, B, in], W [N, out, in])."""
-    if x.dim() == 2:
-        return torch.addmm(b, x, w.t())
     return torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
-
-
-def cast_hidden(layers, dtype: torch.dtype):
-    """The layers with the hidden ones' weights in ``dtype`` and the output layer's in float32."""
-    return [(w.to(dtype), b.to(dtype)) for w, b in layers[:-1]] + [layers[-1]]
-
-
-def mlp_forward(x: Tensor, layers, act, dtype: torch.dtype) -> tuple[list[Tensor], Tensor]:
-    """An MLP's forward keeping each layer's input for :func:`mlp_backward`: ``(inputs, out)``.
-    Hidden layers run in ``dtype`` (``layers`` from :func:`cast_hidden`; bfloat16: AMX / tensor
-    cores), the output layer in float32."""
-    inputs = []
-    x = x.to(dtype)
-    for w, b in layers[:-1]:
-        inputs.append(x)
-        x = act(_affine(x, w, b))
-    x = x.float()
-    inputs.append(x)
-    w, b = layers[-1]
-    return inputs, _affine(x, w, b)
-
-
-def mlp_backward(inputs: list[Tensor], layers, g: Tensor, act_grad, dtype: torch.dtype,
-                 weight_rows: slice = slice(None), input_rows: slice | None = None):
-    """Backpropagate ``g`` = d loss / d out through :func:`mlp_forward`'s MLP: the (dW, db) of each
-    layer from the rows ``weight_rows`` of the batch (the others only pass gradient on), and
-    d loss / d input of the rows ``input_rows`` (None: not wanted)."""
-    grads = []
-    for k in range(len(layers) - 1, -1, -1):
-        w, x = layers[k][0], inputs[k]
-        gw, xw = g[..., weight_rows, :], x[..., weight_rows, :]
-        grads.append((gw.transpose(-1, -2).matmul(xw).float(), gw.sum(-2).float()))
-        if k > 0:  # through this layer's input, which is the previous layer's activation
-            g = act_grad(g.matmul(w).to(dtype), x.to(dtype))
-        elif input_rows is not None:
-            g = g[..., input_rows, :].matmul(w).float()
-    return grads[::-1], g
 
 
 class FastSACLoss(SACLoss):
@@ -165,7 +96,6 @@ class FastSACLoss(SACLoss):
         if self.reduction != "mean":
             raise ValueError("FastSACLoss supports reduction='mean' only")
         self._act = _ACTIVATIONS[activation]
-        self._act_grad = _ACTIVATION_GRADS.get(activation)  # None: forward_backward unavailable
         # the observation the actor reads (its module's first in_key) unless given
         self.obs_key = obs_key if obs_key is not None else self.actor_network.in_keys[0]
         # biased_softplus(bias, min_val=0.01) followed by clamp_min(scale_lb)
@@ -282,94 +212,6 @@ class FastSACLoss(SACLoss):
                 raise ValueError(f"FastSACLoss: its {name} differs from the TorchRL module's; "
                                  f"{_NEEDS_MLPS}")
 
-    # ------------------------------------------------------------------ hand-derived gradients
-    def forward_backward(self, tensordict: TensorDictBase, keys=("loss_actor", "loss_qvalue",
-                                                                 "loss_alpha"),
-                         dtype: torch.dtype = torch.float32) -> TensorDictBase:
-        """:meth:`forward`'s losses with their gradients derived by hand, without autograd: the
-        gradients of the losses in ``keys`` are added to the parameters' ``.grad`` (what
-        ``sum(losses[keys]).backward()`` does, to float rounding; tests/test_manual_backward.py).
-        ``dtype=bfloat16`` runs the hidden layers in bf16 (output layers fp32). Why: autograd's bookkeeping costs
-        as much as the small matrix products themselves (docs/performance.md).
-
-        Batched: the actor runs once on [s'; s], the critics once on [(s, a); (s, a~)]. The
-        chain rule through a~ = tanh(z) * scale_a + loc_a, z = mu + sigma * eps:
-          d loss_actor / d z   = (alpha / B) 2 tanh(z) - (1/B) dQ_min/da * scale_a (1 - tanh^2 z)
-          d loss_actor / d mu  = d loss_actor / d z
-          d loss_actor / d sigma = d loss_actor / d z * eps - (alpha / B) / sigma
-          d loss_qvalue / d Q_i = 2 (Q_i - y) / B,   d loss_alpha / d log_alpha = -mean(log pi + H)
-        """
-        if self._act_grad is None or self.loss_function != "l2":
-            raise ValueError("forward_backward derives the gradients of relu or tanh networks and "
-                             f"the l2 critic loss; this loss has loss_function="
-                             f"{self.loss_function!r} and {self._act.__name__}: use forward() "
-                             "and autograd")
-        obs, action, next_obs, reward, terminated = self._read(tensordict)
-        n, n_act = obs.shape[0], action.shape[-1]
-        alpha, gamma = self._alpha, self.value_estimator.gamma
-        act, act_grad = self._act, self._act_grad
-        a_norm, a_params = self.actor_net()
-        c_norm, c_params = _layers(self.qvalue_network_params, self._critic_norm)
-        t_norm, t_params = _layers(self.target_qvalue_network_params, self._critic_norm)
-        a_layers, c_layers, t_layers = (cast_hidden(p, dtype) for p in (a_params, c_params, t_params))
-        with torch.no_grad():
-            # the actor on [s'; s]: rows :n for the target, n: for the actor loss
-            a_in, out = mlp_forward(_normalized(torch.cat([next_obs, obs]), a_norm), a_layers, act,
-                                    dtype)
-            loc, raw = out.chunk(2, -1)
-            raw = raw + self._sp_shift
-            scale_free, scale = self._scale(raw)
-            eps = torch.empty_like(loc)
-            eps[:n].normal_(), eps[n:].normal_()  # SACLoss' draw order: next state, then state
-            tanh_z, new_action, log_prob = self._squash(loc, scale, eps)
-            # target: y = r + gamma (1 - terminated) min_i [Q'_i(s', a') - alpha log pi(a'|s')]
-            n_q = c_layers[0][0].shape[0]
-            x_t = torch.cat([_normalized(next_obs, t_norm), new_action[:n]], -1)
-            _, next_q = mlp_forward(x_t.expand(n_q, *x_t.shape), t_layers, act, dtype)
-            next_v = (next_q.squeeze(-1) - alpha * log_prob[:n]).min(0)[0]
-            y = reward + gamma * (~terminated).to(next_v.dtype) * next_v
-            # the critics on [(s, a); (s, a~)]: rows :n for loss_qvalue, n: for loss_actor
-            s_c = _normalized(obs, c_norm)
-            x_c = torch.cat([torch.cat([s_c, action], -1), torch.cat([s_c, new_action[n:]], -1)])
-            c_in, q_all = mlp_forward(x_c.expand(n_q, *x_c.shape), c_layers, act, dtype)
-            q_all = q_all.squeeze(-1)
-            q, q_new = q_all[:, :n], q_all[:, n:]
-            min_q_new, argmin = q_new.min(0)
-            lp = log_prob[n:]
-            loss_qvalue = (q - y).pow(2).sum(0).mean()
-            loss_actor = (alpha * lp - min_q_new).mean()
-            # backward, critics: loss_qvalue's gradient to their weights (rows :n), loss_actor's
-            # to the action a~ only (rows n:, critics held constant in the actor's loss)
-            g_q = torch.cat([2.0 * (q - y) / n,
-                             F.one_hot(argmin, n_q).t().to(q.dtype) / -n], 1)
-            c_grads, g_x = mlp_backward(c_in, c_layers, g_q.unsqueeze(-1), act_grad, dtype,
-                                        weight_rows=slice(None, n), input_rows=slice(n, None))
-            g_action = g_x.sum(0)[:, -n_act:]
-            # backward, actor (rows n:): through a~ = tanh(z) scale_a + loc_a and log pi
-            t, e, sc = tanh_z[n:], eps[n:], scale[n:]
-            res = torch.finfo(t.dtype).resolution
-            inside = (t.abs() <= 1 - res).to(t.dtype)  # clamp passes no gradient at the bounds
-            g_z = g_action * self._act_scale * (1 - t * t) * inside + (2.0 * alpha / n) * t
-            g_scale = g_z * e - (alpha / n) / sc
-            g_raw = g_scale * torch.sigmoid(raw[n:]) * (scale_free[n:] >= self.scale_lb).to(t.dtype)
-            a_grads, _ = mlp_backward([x[n:] for x in a_in], a_layers,
-                                      torch.cat([g_z, g_raw], -1), act_grad, dtype)
-        if "loss_qvalue" in keys:
-            _set_grads(c_params, c_grads)
-        if "loss_actor" in keys:
-            _set_grads(a_params, a_grads)
-        lp = lp.detach()
-        if self.target_entropy is not None:
-            loss_alpha = (-self.log_alpha.detach() * (lp + self.target_entropy)).mean()
-            if "loss_alpha" in keys:
-                accumulate_grad(self.log_alpha,
-                                -(lp + self.target_entropy).mean().reshape(self.log_alpha.shape))
-        else:
-            loss_alpha = torch.zeros((), device=lp.device)
-        return TensorDict({"loss_actor": loss_actor, "loss_qvalue": loss_qvalue,
-                           "loss_alpha": loss_alpha, "alpha": alpha,
-                           "entropy": -lp.mean()}, [])
-
     # ------------------------------------------------------------------ the update's losses
     def _read(self, tensordict: TensorDictBase) -> tuple[Tensor, ...]:
         """(s, a, s', r, terminated) of a batch, one row per transition (r and terminated
@@ -412,29 +254,4 @@ class FastSACLoss(SACLoss):
                            "entropy": -log_prob.mean()}, [])
 
 
-class FastSACExploration:
-    """SAC's exploration policy read off a :class:`FastSACLoss`: a ~ pi(.|s) by
-    :meth:`FastSACLoss.policy`, the actor module's sample for the same noise (the same draws,
-    the action to float rounding), without the actor's TensorDict modules and distribution
-    object (docs/performance_log.md, fourteenth session). A callable on a TensorDict for the
-    trainer's direct stepping, which samples in RANDOM exploration mode; it always samples."""
-
-    def __init__(self, loss: FastSACLoss):
-        self.loss = loss
-
-    @torch.no_grad()
-    def __call__(self, td: TensorDictBase) -> TensorDictBase:
-        obs = td.get(self.loss.obs_key)
-        # the action alone: log pi, half of the policy's small ops, is not needed to act
-        loc, scale = self.loss.gaussian(obs.reshape(-1, obs.shape[-1]))
-        action = self.loss._action(torch.tanh(loc + scale * torch.empty_like(loc).normal_()))
-        return td.set(self.loss.tensor_keys.action, action.reshape(*obs.shape[:-1], -1))
-
-
-def _set_grads(layers, grads) -> None:
-    for (w, b), (dw, db) in zip(layers, grads):
-        accumulate_grad(w, dw)
-        accumulate_grad(b, db)
-
-
-__all__ = ["FastSACLoss", "FastSACExploration"]
+__all__ = ["FastSACLoss"]

@@ -10,8 +10,10 @@ stays in s_a until the env's own time limit. The learned reward of s_a is thus w
 gets for ending: R_T = r(s_T, a_T) + sum_t gamma^t r(s_a, .).
 
 DAC stores one transition into s_a and one s_a -> s_a transition per terminated episode, which
-is ``absorbing_steps=1`` (the default). Policies step from s_a too; the discriminators mask the
-action of absorbing states to zero, so whatever action is taken there does not matter.
+is ``absorbing_steps=1`` (the default). On a batched env each env goes through this on its own;
+a partial reset leaves the envs that are not reset as they are (TorchRL keeps them). Policies
+step from s_a too; the discriminators mask the action of absorbing states to zero, so whatever
+action is taken there does not matter.
 """
 from __future__ import annotations
 
@@ -65,6 +67,7 @@ class AbsorbingState(Transform):
 
     # ------------------------------------------------------------------ env hooks
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        # (a partial reset of a batched env: TorchRL keeps the envs not reset as they were)
         obs = tensordict_reset.get(self.obs_key)
         tensordict_reset.set(self.obs_key, _with_indicator(obs, 0.0))
         tensordict_reset.set(self.COUNT_KEY, torch.zeros(*obs.shape[:-1], 1, dtype=torch.int64,
