@@ -25,6 +25,7 @@ def evaluate(env: EnvBase, policy: Callable, episodes: int = 10, max_steps: int 
     Monte-Carlo return G_t of the same episode (:func:`critic_vs_monte_carlo`)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    require_one_env(env, "evaluate")
     max_steps = max_steps or 100_000
     returns, lengths = [], []
     extra: dict[str, list[float]] = {k: [] for k in (extra_rewards or {})}
@@ -55,6 +56,14 @@ def evaluate(env: EnvBase, policy: Callable, episodes: int = 10, max_steps: int 
                    critic_q0=sum(q0) / len(q0) if q0 else float("nan"),
                    mc_return0=sum(g0) / len(g0) if g0 else float("nan"))
     return out
+
+
+def require_one_env(env: EnvBase, what: str) -> None:
+    """Raise unless ``env`` is one env: episodes are counted, summed and cut one at a time."""
+    if env.batch_size:
+        raise ValueError(f"{what} runs one env's episodes; this env is batched "
+                         f"(batch size {tuple(env.batch_size)}): give it make_env(env_id), "
+                         f"without num_envs")
 
 
 @torch.no_grad()

@@ -24,7 +24,7 @@ from airl_torchrl.agents import AgentConfig, OffPolicyAgent, load_policy, make_a
 from airl_torchrl.configs import ExpertsRunConfig, RunConfig, VariantsRunConfig, as_dict, parse_config
 from airl_torchrl.data import collect_demonstrations, make_replay_buffer, save_demonstrations
 from airl_torchrl.envs import make_env
-from airl_torchrl.logger import RunLogger
+from airl_torchrl.logger import RunLogger, wandb_logger
 from airl_torchrl.trainer import Trainer, TrainerConfig, seed_everything
 
 
@@ -154,10 +154,11 @@ def build_run_parts(cfg: RunConfig, seed: int, run_dir: str | Path,
     eval_env = make_env(env_cfg.id, seed=seed + 10_000, device=env_cfg.device,
                         transforms=eval_env_transforms or env_transforms)
     agent = make_agent(eval_env, cfg.agent, device=env_cfg.device)
-    logger = RunLogger(run_dir, config={**as_dict(cfg), "seed": seed, "command": command_line()},
-                       use_wandb=cfg.logger.wandb, project=cfg.logger.project,
-                       name=f"{Path(run_dir).parent.name}-{Path(run_dir).name}",
-                       group=cfg.logger.group)
+    config = {**as_dict(cfg), "seed": seed, "command": command_line()}
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    loggers = [wandb_logger(run_dir, f"{Path(run_dir).parent.name}-{Path(run_dir).name}",
+                            cfg.logger.project, cfg.logger.group, config)] if cfg.logger.wandb else []
+    logger = RunLogger(run_dir, config=config, loggers=loggers)
     return RunParts(env_cfg.id, env, eval_env, agent, cfg.agent, cfg.trainer, logger)
 
 

@@ -226,6 +226,7 @@ def train_imitation(cfg) -> dict:
     from airl_torchrl.experiment import command_line, fit, job_config, prepare_run_dir, run_seeds
 
     cfg = parse_config(ImitationRunConfig, job_config(cfg))  # checked before the folder is made
+    load_expert_data(cfg.demos, cfg.env.id, cfg.absorbing)  # demonstrations that fit the env
     run_dir = prepare_run_dir(cfg.run_dir, cfg.overwrite, cfg.resume)
     env_id = cfg.env.id
 

@@ -1,12 +1,18 @@
-"""Per-run logging: a JSON-lines file of every logged metric, an evaluation CSV (what the plotting
-command reads), and wandb (offline unless ``WANDB_MODE`` says otherwise)."""
+"""Per-run logging: the run folder's files (a JSON-lines file of every logged metric, and an
+evaluation CSV: what the plotting command reads), and any TorchRL loggers
+(``torchrl.record.loggers``: ``WandbLogger``, ``CSVLogger``, ...) the same scalars go to.
+
+The recipes add a ``WandbLogger`` (``logger.wandb``), offline unless ``WANDB_MODE`` says
+otherwise; its run id is kept in the run folder (``wandb_id``), so a resumed run continues the
+same wandb run.
+"""
 from __future__ import annotations
 
 import csv
 import json
 import os
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 
 def wandb_mode() -> str:
@@ -16,32 +22,26 @@ def wandb_mode() -> str:
 
 
 class RunLogger:
+    """``config.json``, ``metrics.jsonl`` and ``eval.csv`` in ``run_dir``, and every metric also
+    to each of ``loggers`` (TorchRL ``Logger``s; eval metrics as ``eval/<name>``)."""
+
     def __init__(self, run_dir: str | os.PathLike, config: Mapping[str, Any] | None = None,
-                 use_wandb: bool = True, project: str = "airl_torchrl", name: str | None = None,
-                 group: str | None = None):
+                 loggers: Sequence = ()):
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.metrics_path = self.run_dir / "metrics.jsonl"
         self.eval_path = self.run_dir / "eval.csv"
         self._eval_fields: list[str] | None = None
-        self._wandb = None
+        self.loggers = list(loggers)
         if config is not None:
             (self.run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
-        if use_wandb:
-            os.environ.setdefault("WANDB_MODE", wandb_mode())
-            os.environ.setdefault("WANDB_SILENT", "true")
-            import wandb
-
-            self._wandb = wandb.init(project=project, name=name, group=group,
-                                     dir=str(self.run_dir), config=dict(config or {}),
-                                     reinit="finish_previous")
 
     def log(self, metrics: Mapping[str, float], step: int) -> None:
         row = {"step": int(step), **{k: float(v) for k, v in metrics.items()}}
         with open(self.metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
-        if self._wandb is not None:
-            self._wandb.log(dict(metrics), step=int(step))
+        for logger in self.loggers:
+            logger.log_metrics(dict(metrics), step=int(step))
 
     def log_eval(self, metrics: Mapping[str, float], step: int) -> None:
         row = {"step": int(step), **{k: float(v) for k, v in metrics.items()}}
@@ -79,9 +79,31 @@ class RunLogger:
             self._eval_fields = None
 
     def close(self) -> None:
-        if self._wandb is not None:
-            self._wandb.finish()
-            self._wandb = None
+        for logger in self.loggers:
+            logger.close()
+        self.loggers = []
+
+
+def wandb_logger(run_dir: str | os.PathLike, name: str, project: str, group: str | None,
+                 config: Mapping[str, Any]):
+    """TorchRL's ``WandbLogger`` for a run folder: offline unless ``WANDB_MODE`` (or a sweep
+    agent) says otherwise; its run id is made once and kept in ``run_dir/wandb_id``, so a
+    resumed run (the same folder) continues the same wandb run."""
+    from torchrl.record.loggers import WandbLogger
+
+    os.environ.setdefault("WANDB_SILENT", "true")
+    mode = wandb_mode()
+    id_path = Path(run_dir) / "wandb_id"
+    if id_path.is_file():
+        run_id = id_path.read_text().strip()
+    else:
+        import secrets
+
+        run_id = secrets.token_hex(4)  # wandb ids: lowercase letters and digits
+        id_path.write_text(run_id)
+    return WandbLogger(exp_name=name, offline=mode != "online", save_dir=str(run_dir),
+                       id=run_id, project=project, group=group, config=dict(config),
+                       mode=mode, log_env_packages=False)
 
 
 def read_eval_csv(path: str | os.PathLike) -> list[dict[str, float]]:

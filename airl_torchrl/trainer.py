@@ -9,7 +9,8 @@ TorchRL replay buffer, and run the *update phases*: callables that sample and up
 - ``episode``: after each episode of T steps, phase 1 runs T times, then phase 2 T times, ...
   (Algorithm 1 of the thesis).
 
-Evaluates every ``eval_every`` env steps, checkpoints, logs to CSV/JSON and wandb, shows progress.
+Evaluates every ``eval_every`` env steps, checkpoints, logs (the run folder's CSV/JSON files and
+any TorchRL logger: ``logger=WandbLogger(...)``), shows progress.
 """
 from __future__ import annotations
 
@@ -34,7 +35,7 @@ from tqdm.auto import tqdm
 
 from airl_torchrl.agents import OffPolicyAgent
 from airl_torchrl.data.replay import make_replay_buffer
-from airl_torchrl.evaluation import evaluate
+from airl_torchrl.evaluation import evaluate, require_one_env
 from airl_torchrl.guard import DivergenceError
 from airl_torchrl.io import load_latest_checkpoint, save_checkpoint
 from airl_torchrl.logger import RunLogger
@@ -121,7 +122,7 @@ Phase = Callable[[], "TensorDictBase | None"]  # None: the phase did nothing thi
 
 class Trainer:
     def __init__(self, cfg: TrainerConfig, env: EnvBase, eval_env: EnvBase,
-                 agent: OffPolicyAgent, run_dir: str | Path, logger: RunLogger | None = None,
+                 agent: OffPolicyAgent, run_dir: str | Path, logger=None,
                  replay_buffer: TensorDictReplayBuffer | None = None,
                  phases: Sequence[tuple[str, Phase]] | None = None,
                  extra_eval_rewards: Mapping[str, Callable] | None = None,
@@ -133,10 +134,15 @@ class Trainer:
             # return of the deterministic evaluation policy
             raise ValueError("eval_critic compares a deterministic policy's critic with its "
                              f"Monte-Carlo return: TD3 or DDPG only, got {algorithm!r}")
+        require_one_env(eval_env, "the trainer's evaluation")
         self.cfg = cfg
         self.env, self.eval_env, self.agent = env, eval_env, agent
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        # a TorchRL Logger (WandbLogger, CSVLogger, ...) gets every metric; the run folder's
+        # own eval.csv and metrics.jsonl are written beside it
+        if logger is not None and not isinstance(logger, RunLogger):
+            logger = RunLogger(self.run_dir, loggers=[logger])
         self.logger = logger
         self.replay_buffer = (replay_buffer if replay_buffer is not None  # an empty buffer is falsy
                               else make_replay_buffer(cfg.buffer_size, cfg.batch_size))

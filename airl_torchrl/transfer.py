@@ -51,9 +51,12 @@ def check_same_actor(trained: AgentConfig, transfer: AgentConfig, what: str) -> 
 
 
 def check_transfer_inputs(cfg: TransferRunConfig) -> None:
-    """What needs files: the given reward, policies and their actors (before a run folder is
-    made and the imitation stage spends its budget)."""
+    """What needs files: the demonstrations (when the imitation stage runs), the given reward,
+    policies and their actors (before a run folder is made and the imitation stage spends its
+    budget)."""
     t, stage = cfg.transfer, cfg.stage()
+    if not t.reward:
+        load_expert_data(cfg.demos, cfg.env.id, cfg.absorbing)
     for key in ("reward", "policy", "start_policy"):
         if getattr(t, key):
             require_file(getattr(t, key), f"transfer.{key}")

@@ -8,7 +8,7 @@ import sys
 import pytest
 import torch
 
-from airl_torchrl.artifacts import reward_path
+from airl_torchrl.artifacts import demos_path, reward_path
 from airl_torchrl.cli import build_parser, console, main
 
 TINY = ["trainer.total_steps=200", "trainer.warmup_steps=100", "trainer.eval_every=100",
@@ -83,6 +83,15 @@ def test_every_subcommand_has_help(command, capsys):
     (["transfer", "discriminator.gp_weight=abc"], "discriminator.gp_weight: Value 'abc'"),
     (["transfer", "transfer.init=imitation", f"transfer.reward={reward_path('PointMazeLeft-v0')}"],
      "needs the imitation policy too"),
+    # demonstrations of another env: their shapes, or (same shapes) their env id
+    (["imitate", "env.id=Hopper-v5", f"demos.path={demos_path('PointMazeLeft-v0')}"],
+     "demonstration observation shape (3,) does not match the env's (11,)"),
+    (["imitate", "env.id=PointMazeRight-v0", f"demos.path={demos_path('PointMazeLeft-v0')}"],
+     "are of 'PointMazeLeft-v0', the learner's env is 'PointMazeRight-v0'"),
+    (["transfer", "env.id=PointMazeRight-v0", f"demos.path={demos_path('PointMazeLeft-v0')}"],
+     "are of 'PointMazeLeft-v0'"),
+    (["imitate", "env.num_envs=2", "trainer.frames_per_batch=3"],
+     "trainer.frames_per_batch (3) must be a multiple of env.num_envs (2)"),
 ])
 def test_bad_input_is_one_line_and_a_nonzero_exit(argv, says, tmp_path, capsys):
     run = tmp_path / "run"

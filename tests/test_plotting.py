@@ -7,7 +7,7 @@ from airl_torchrl.plotting import curve_stats, plot_curves
 
 
 def fake_run(path, returns):
-    log = RunLogger(path, use_wandb=False)
+    log = RunLogger(path)
     for i, r in enumerate(returns):
         log.log_eval({"return": r, "return_learned": 2 * r}, step=(i + 1) * 100)
     return path / "eval.csv"
@@ -90,7 +90,7 @@ def test_ch4_report_table_on_synthetic_runs(tmp_path):
     spec.loader.exec_module(report)
     for variant, q0s in (("td3", (1.0, 3.0)), ("dr_td3_advantage", (2.0, 2.0))):
         for seed, q0 in enumerate(q0s):
-            log = RunLogger(tmp_path / "E-v0" / variant / f"seed_{seed}", use_wandb=False)
+            log = RunLogger(tmp_path / "E-v0" / variant / f"seed_{seed}")
             for step, r in ((100, 1.0 + seed), (200, 2.0 + 2 * seed)):
                 log.log_eval({"return": r, "critic_bias": q0 - 2.0, "critic_error_std": 0.5,
                               "critic_q0": q0, "mc_return0": 2.0}, step=step)
@@ -116,10 +116,10 @@ def test_plot_cli_refuses_a_reference_line_for_an_unknown_panel(tmp_path):
 def test_a_column_added_on_resume_extends_the_eval_csv(tmp_path):
     from airl_torchrl.logger import read_eval_csv
 
-    log = RunLogger(tmp_path, use_wandb=False)
+    log = RunLogger(tmp_path)
     log.log_eval({"return": 1.0}, step=100)
     log.close()
-    log = RunLogger(tmp_path, use_wandb=False)  # resumed, now with the critic's columns
+    log = RunLogger(tmp_path)  # resumed, now with the critic's columns
     log.log_eval({"return": 2.0, "critic_bias": 0.5}, step=200)
     log.close()
     rows = read_eval_csv(tmp_path / "eval.csv")

@@ -96,3 +96,23 @@ def test_resume_without_checkpoint_starts_fresh(tmp_path):
     cfg = compose("experts", ["env.id=Pendulum-v1", "logger.wandb=false", "agent.hidden=[8]"])
     trainer = build_rl_run(cfg, 0, tmp_path / "s")
     assert trainer.resume() is False and trainer.env_steps == 0
+
+
+def test_a_resumed_run_continues_the_same_wandb_run(tmp_path, monkeypatch):
+    """logger.wandb=true (offline): the run id is made once and kept in the run folder; the
+    resumed run logs to the same id, so wandb continues that run instead of starting a new one."""
+    from airl_torchrl.cli import main
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    run = tmp_path / "run"
+    tiny = ["env.id=Pendulum-v1", "seeds=[0]", "experts.n_best=1", "trainer.warmup_steps=100",
+            "trainer.eval_every=100", "trainer.eval_episodes=1", "trainer.batch_size=32",
+            "agent.hidden=[16,16]", "trainer.progress=false", "logger.wandb=true",
+            "demos.n_trajectories=0", f"run_dir={run}"]
+    assert main(["experts", "trainer.total_steps=200", *tiny]) == 0
+    run_id = (run / "seed_0" / "wandb_id").read_text().strip()
+    assert main(["experts", "trainer.total_steps=300", "resume=true", *tiny]) == 0
+    assert (run / "seed_0" / "wandb_id").read_text().strip() == run_id
+    runs = sorted(p.name for p in (run / "seed_0" / "wandb").glob("offline-run-*"))
+    assert len(runs) == 2 and all(name.endswith(f"-{run_id}") for name in runs)
+    assert [r["step"] for r in read_eval_csv(run / "seed_0" / "eval.csv")] == [100, 200, 300]

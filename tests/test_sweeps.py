@@ -170,3 +170,54 @@ def test_wandb_is_offline_by_default_and_online_under_a_sweep_agent(monkeypatch)
     assert wandb_mode() == "online"
     monkeypatch.setenv("WANDB_MODE", "offline")
     assert wandb_mode() == "offline"
+
+
+# ------------------------------------------------------------------ multiruns from the package
+def cli_multirun(tmp_path, *extra):
+    """``airl-torchrl imitate -m`` (the installed package's hydra app) over two seeds."""
+    sweep = tmp_path / "sweep"
+    overrides = [o for o in tiny_overrides("off_policy_airl", "unused")
+                 if not o.startswith(("seeds=", "run_dir="))]
+    out = subprocess.run([sys.executable, "-m", "airl_torchrl.cli", "imitate", "-m", "seeds=[0],[1]",
+                          f"hydra.sweep.dir={sweep}", *extra, *overrides],
+                         capture_output=True, text=True, timeout=600, cwd=tmp_path,
+                         env={**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"})
+    assert out.returncode == 0, out.stderr[-3000:]
+    for job, seed in ((0, 0), (1, 1)):
+        rows = list(csv.DictReader(open(sweep / str(job) / f"seed_{seed}" / "eval.csv")))
+        assert int(rows[-1]["step"]) == 200
+        assert (sweep / str(job) / "summary.json").is_file()
+    return out
+
+
+def test_the_cli_runs_a_multirun_with_the_default_launcher(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    cli_multirun(tmp_path, "hydra.launcher.n_jobs=2")
+
+
+def test_the_cli_runs_a_multirun_through_submitit(tmp_path):
+    """The Slurm engine's plugin (hydra-submitit-launcher) with submitit's local executor: the
+    jobs run as submitit jobs (their logs in the sweep's .submitit folder)."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    cli_multirun(tmp_path, "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10",
+                 "hydra.launcher.cpus_per_task=1")
+    assert list((tmp_path / "sweep" / ".submitit").rglob("*_log.out"))
+
+
+def test_a_missing_launcher_plugin_is_one_line_naming_the_extra(monkeypatch, capsys, tmp_path):
+    import importlib.util
+
+    from airl_torchrl.cli import console
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name.startswith("hydra_plugins") else find_spec(name, *a))
+    for launcher, package in ((None, "hydra-joblib-launcher"), ("slurm", "hydra-submitit-launcher")):
+        extra = [f"hydra/launcher={launcher}"] if launcher else []
+        assert console(["imitate", "-m", "seeds=[0],[1]", *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"needs {package}" in err and 'airl-torchrl[sweeps]' in err
+    # the recipes' own -m says the same
+    monkeypatch.setattr(sys, "argv", ["ch3_off_policy_airl.py", "-m", "seeds=[0],[1]"])
+    with pytest.raises(SystemExit, match="needs hydra-joblib-launcher"):
+        load_recipe(recipes()["off_policy_airl"]).main()

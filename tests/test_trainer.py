@@ -19,7 +19,7 @@ def small_trainer(tmp_path, env_id="PointMazeLeft-v0", phases=None, logger=True,
     base = dict(total_steps=300, warmup_steps=100, batch_size=32, buffer_size=1000, eval_every=100,
                 eval_episodes=1, log_every=100, progress=False)
     base.update(cfg)
-    log = RunLogger(tmp_path, config={"test": True}, use_wandb=False) if logger else None
+    log = RunLogger(tmp_path, config={"test": True}) if logger else None
     return Trainer(TrainerConfig(**base), env, eval_env, agent, tmp_path, logger=log, phases=phases)
 
 
@@ -250,3 +250,24 @@ def test_the_progress_bar_ends_on_the_final_evaluation(tmp_path, capsys):
     assert [e["step"] for e in trainer.eval_history] == [200, 250]
     last_line = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
     assert f"eval_return={final['return']:.2f}" in last_line, last_line
+
+
+def test_the_trainer_logs_to_a_torchrl_logger_and_writes_eval_csv(tmp_path):
+    """A TorchRL Logger (here CSVLogger) gets every metric the run folder's files get."""
+    from torchrl.record.loggers import CSVLogger
+
+    seed_everything(0)
+    env = make_env("Pendulum-v1", seed=0)
+    agent = make_agent(env, AgentConfig(hidden=(16, 16)))
+    cfg = TrainerConfig(total_steps=200, warmup_steps=100, batch_size=32, eval_every=100,
+                        eval_episodes=1, log_every=50, progress=False, save_buffer=False)
+    csv_logger = CSVLogger("run", log_dir=str(tmp_path / "torchrl_csv"))
+    trainer = Trainer(cfg, env, make_env("Pendulum-v1", seed=1), agent, tmp_path / "run",
+                      logger=csv_logger)
+    final = trainer.train()
+    trainer.close()
+    assert [r["step"] for r in read_eval_csv(tmp_path / "run" / "eval.csv")] == [100, 200]
+    scalars = tmp_path / "torchrl_csv" / "run" / "scalars"
+    returns = (scalars / "eval" / "return.csv").read_text().split()
+    assert len(returns) == 2 and float(returns[-1].split(",")[1]) == pytest.approx(final["return"])
+    assert (scalars / "agent" / "loss_qvalue.csv").is_file()

@@ -67,6 +67,10 @@ class RunConfig:
     def __post_init__(self):
         if not self.seeds:
             raise ValueError("seeds must list at least one seed, e.g. seeds=[0]")
+        fpb = self.trainer.frames_per_batch
+        if fpb is not None and fpb % self.env.num_envs:
+            raise ValueError(f"trainer.frames_per_batch ({fpb}) must be a multiple of "
+                             f"env.num_envs ({self.env.num_envs})")
         if self.threads < 1:
             raise ValueError(f"threads must be a positive integer (torch's intra-op threads), "
                              f"got {self.threads}")

@@ -211,8 +211,11 @@ def collect_demonstrations(env: EnvBase, policies: Sequence[Callable], n_traject
     """Roll out ``n_trajectories`` whole episodes, cycling through ``policies``; keep every
     ``subsample``-th transition from a random offset, and always the terminal one (DAC).
     Returns the TED data and the true return of every (full) trajectory."""
+    from airl_torchrl.evaluation import require_one_env
+
     if n_trajectories < 1 or subsample < 1:
         raise ValueError("n_trajectories and subsample must be >= 1")
+    require_one_env(env, "collect_demonstrations")
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     keep = ["observation", "action"] + [("next", k[1]) for k in TED_KEYS if k[0] == "next"]
     chunks, returns = [], []

@@ -1,0 +1,116 @@
+"""The one pipeline: a default AIRL run executes the TorchRL transforms and the modules the
+design names (AbsorbingState, AIRLDiscriminator.score = f), runs are reproducible by seed, and
+batched envs train through the same loop."""
+import csv
+import json
+
+import pytest
+import torch
+
+from airl_torchrl.cli import compose
+from airl_torchrl.imitation import build_imitation_run
+from airl_torchrl.modules import AIRLDiscriminator
+from airl_torchrl.transforms import AbsorbingState
+
+TINY = ["trainer.total_steps=300", "trainer.warmup_steps=200", "trainer.eval_every=150",
+        "trainer.eval_episodes=1", "trainer.batch_size=32", "trainer.progress=false",
+        "trainer.log_every=50", "trainer.schedule=step", "discriminator.batch_size=32",
+        "discriminator.hidden=[16]", "agent.hidden=[16,16]", "demos.n_trajectories=2",
+        "logger.wandb=false", "trainer.save_buffer=false"]
+
+
+def run(tmp_path, name, *overrides, seed=0):
+    """A tiny default off-policy AIRL run; its evaluation rows and its logged D losses."""
+    run_dir = tmp_path / name
+    trainer = build_imitation_run(compose("off_policy_airl", [*TINY, *overrides,
+                                                              f"run_dir={run_dir}"]),
+                                  seed, run_dir)
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+    evals = list(csv.DictReader(open(run_dir / "eval.csv")))
+    losses = [json.loads(line).get("discriminator/loss_discriminator")
+              for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return evals, [x for x in losses if x is not None], trainer
+
+
+def test_a_default_airl_run_executes_absorbing_state_and_the_modules_f(tmp_path, monkeypatch):
+    """Patching AbsorbingState's step or the module's f changes what the default run does:
+    the transform and the discriminator the run uses are those, not copies elsewhere."""
+    base_evals, base_losses, _ = run(tmp_path, "base", "env.id=Hopper-v5")
+    calls = {"absorbing": 0, "f": 0}
+    step, score = AbsorbingState._step, AIRLDiscriminator.score
+
+    def counted_step(self, td, next_td):
+        calls["absorbing"] += 1
+        return step(self, td, next_td)
+
+    def doubled_f(self, *args):
+        calls["f"] += 1
+        return 2 * score(self, *args)
+
+    monkeypatch.setattr(AbsorbingState, "_step", counted_step)
+    monkeypatch.setattr(AIRLDiscriminator, "score", doubled_f)
+    evals, losses, trainer = run(tmp_path, "patched", "env.id=Hopper-v5")
+    assert calls["absorbing"] >= 300 and calls["f"] >= 100  # every env step; every D update
+    # random Hopper steps fall: the stored data holds absorbing transitions from the transform
+    stored = trainer.replay_buffer.storage[: len(trainer.replay_buffer)]
+    assert (stored["next", "observation"][:, -1] == 1).any()
+    assert len(losses) == len(base_losses) and losses != base_losses  # f changed D's losses
+
+
+def test_the_same_seed_gives_the_same_run(tmp_path):
+    """Two runs of one seed agree to the last digit (one env, and a batched env of two);
+    another seed does not."""
+    for extra in ([], ["env.num_envs=2"]):
+        a, la, _ = run(tmp_path, f"a{len(extra)}", *extra)
+        b, lb, _ = run(tmp_path, f"b{len(extra)}", *extra)
+        assert a == b and la == lb
+    c, _, _ = run(tmp_path, "c", seed=1)
+    assert [r["return"] for r in c] != [r["return"] for r in a]
+
+
+@pytest.mark.parametrize("batched", ["serial", "parallel"])
+def test_a_batched_env_trains_through_the_same_loop(tmp_path, batched):
+    """env.num_envs=3: the collector gives 3 transitions a batch (frames_per_batch follows),
+    the buffer holds each env's own trajectories, every env step gets its updates, and the
+    workers are closed at the end."""
+    evals, losses, trainer = run(tmp_path, batched, "env.num_envs=3", f"env.batched={batched}",
+                                 "trainer.total_steps=303")
+    assert trainer.env.batch_size == (3,) and trainer.frames_per_batch == 3
+    assert trainer.env_steps == 303 and int(evals[-1]["step"]) == 303
+    # updates after warm-up: one D and one SAC update per env step (utd_ratio=1)
+    assert trainer.agent.num_updates == 303 - 198  # the batch that crosses 200 updates too
+    stored = trainer.replay_buffer.storage[: len(trainer.replay_buffer)]
+    assert stored["collector", "traj_ids"].unique().numel() >= 3
+    assert trainer.env.is_closed and trainer.eval_env.batch_size == ()
+
+
+def test_frames_per_batch_must_fit_the_envs(tmp_path):
+    from airl_torchrl.configs import ImitationRunConfig, parse_config
+
+    with pytest.raises(ValueError, match=r"frames_per_batch \(3\) must be a multiple of env.num_envs \(2\)"):
+        parse_config(ImitationRunConfig, compose("off_policy_airl", ["env.num_envs=2",
+                                                                     "trainer.frames_per_batch=3"]))
+
+
+def test_a_batched_env_where_one_env_is_needed_is_one_clear_error(tmp_path):
+    """Evaluation, demonstration collection and the trainer's eval env take one env."""
+    from airl_torchrl import make_env
+    from airl_torchrl.agents import AgentConfig, make_agent
+    from airl_torchrl.data import collect_demonstrations
+    from airl_torchrl.evaluation import evaluate
+    from airl_torchrl.trainer import Trainer, TrainerConfig
+
+    batched = make_env("Pendulum-v1", num_envs=2)
+    one = make_env("Pendulum-v1")
+    actor = make_agent(one, AgentConfig(hidden=(8,))).policy_eval
+    for call in (lambda: evaluate(batched, actor, 1),
+                 lambda: collect_demonstrations(batched, [actor], 1),
+                 lambda: Trainer(TrainerConfig(), batched, batched,
+                                 make_agent(one, AgentConfig(hidden=(8,))), tmp_path)):
+        with pytest.raises(ValueError, match=r"this env is batched \(batch size \(2,\)\): give it make_env"):
+            call()
+    if not batched.is_closed:  # a SerialEnv starts its envs on first use
+        batched.close()
