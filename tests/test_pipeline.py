@@ -114,3 +114,21 @@ def test_a_batched_env_where_one_env_is_needed_is_one_clear_error(tmp_path):
             call()
     if not batched.is_closed:  # a SerialEnv starts its envs on first use
         batched.close()
+
+
+def test_workers_are_closed_on_an_error_and_on_ctrl_c(tmp_path):
+    """fit() closes a batched env's workers whatever ends the run."""
+    from airl_torchrl.experiment import fit
+
+    for error in (KeyboardInterrupt, RuntimeError):
+        trainer = build_imitation_run(compose("off_policy_airl", [
+            *TINY, "env.num_envs=2", "env.batched=parallel", f"run_dir={tmp_path / error.__name__}"]),
+            0, tmp_path / error.__name__)
+
+        def interrupted():
+            raise error("stop")
+
+        trainer.phases = [("discriminator", interrupted)]
+        with pytest.raises(error):
+            fit(trainer, resume=False)
+        assert trainer.env.is_closed and trainer.eval_env.is_closed
