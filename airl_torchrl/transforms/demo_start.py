@@ -61,7 +61,7 @@ class DemoStartStates(Transform):
 
     def _gym_env(self):
         base = getattr(self.parent, "base_env", None)
-        env = getattr(base, "_env", None)
+        env = getattr(base, "env", None)  # GymEnv.env: the gymnasium env it wraps
         if env is None:
             raise TypeError("DemoStartStates needs a TorchRL GymEnv underneath")
         return env

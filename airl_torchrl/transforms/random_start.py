@@ -39,7 +39,7 @@ class RandomStartStates(Transform):
     def _horizon(self) -> int | None:
         """The env's time limit, when gymnasium knows it (the learner needs >= 1 step)."""
         base = getattr(self.parent, "base_env", None)
-        spec = getattr(getattr(base, "_env", None), "spec", None)
+        spec = getattr(getattr(base, "env", None), "spec", None)  # GymEnv.env: the gymnasium env
         steps = getattr(spec, "max_episode_steps", None)
         return int(steps) if steps and steps > 1 else None
 
