@@ -19,7 +19,9 @@ from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Los
 
 from airl_torchrl.guard import check_all_finite, check_finite, norm_of, optimizer_params
 from airl_torchrl.guard import check_losses_and_grads
+from airl_torchrl.modules.mcp import COMPOSITIONS
 from airl_torchrl.modules.networks import (
+    ACTIVATIONS,
     ObsNorm,
     layer_widths,
     make_deterministic_actor,
@@ -30,6 +32,7 @@ from airl_torchrl.modules.networks import (
 from airl_torchrl.transforms.absorbing import has_absorbing_state
 
 ALGORITHMS = ("sac", "td3", "ddpg")
+LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")  # the critics' distance (torchrl's distance_loss)
 
 
 @dataclass
@@ -132,6 +135,10 @@ class AgentConfig:
             raise ValueError(f"tau must be in (0, 1], got {self.tau}")
         if not self.alpha > 0:  # SAC's temperature, learned as log alpha
             raise ValueError(f"alpha must be positive (learn_alpha=false keeps it fixed), got {self.alpha}")
+        for name, known in (("activation", tuple(ACTIVATIONS)), ("mcp_composition", COMPOSITIONS),
+                            ("loss_function", LOSS_FUNCTIONS)):
+            if getattr(self, name) not in known:
+                raise ValueError(f"{name} must be one of {known}, got {getattr(self, name)!r}")
         self.hidden = layer_widths("hidden", self.hidden)
         self.dr_hidden = layer_widths("dr_hidden", self.dr_hidden)
         if self.actor_every is not None and self.actor_every < 1:

@@ -188,6 +188,9 @@ def _export(args) -> int:
     from airl_torchrl.io import load_checkpoint
 
     state = load_checkpoint(args.checkpoint)
+    if not {"agent", "agent_config", "env_id", "env_steps"} <= set(state):
+        raise ValueError(f"--checkpoint {args.checkpoint} is not a trainer checkpoint (a run's "
+                         f"checkpoint.pt or .prev): a policy artifact is exported already")
     absorbing = _checkpoint_absorbing(state)
     env = _make_env(state["env_id"], absorbing)
     agent = make_agent(env, agent_config_from_dict(state["agent_config"]))
@@ -370,7 +373,7 @@ def console(argv: list[str] | None = None) -> int:
         print(f"airl-torchrl: training stopped: {one_line(err)}", file=sys.stderr)
         return 1
     except input_errors() as err:
-        if os.environ.get("AIRL_TORCHRL_TRACEBACK"):
+        if os.environ.get("AIRL_TORCHRL_TRACEBACK") or getattr(err, "during_training", False):
             raise
         print(f"airl-torchrl: error: {one_line(err)}", file=sys.stderr)
         return 2

@@ -9,7 +9,7 @@ from tensordict import TensorDict
 
 from airl_torchrl.guard import check_finite, check_losses_and_grads, norm_of, optimizer_params
 from airl_torchrl.modules.discriminators import REWARD_INPUTS
-from airl_torchrl.modules.networks import layer_widths
+from airl_torchrl.modules.networks import ACTIVATIONS, layer_widths
 from airl_torchrl.objectives.airl import GENERATOR_REWARDS, IMPLEMENTATIONS
 
 METHODS = ("airl", "dac")
@@ -53,6 +53,9 @@ class DiscriminatorConfig:
         if self.generator_reward not in GENERATOR_REWARDS:
             raise ValueError(f"generator_reward must be one of "
                              f"{GENERATOR_REWARDS}, got {self.generator_reward!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, "
+                             f"got {self.activation!r}")
         if not self.lr > 0:
             raise ValueError(f"lr must be positive, got {self.lr}")
         if self.batch_size <= 0:

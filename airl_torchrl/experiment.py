@@ -21,10 +21,19 @@ import torch
 from torchrl.envs import EnvBase
 
 from airl_torchrl.agents import AgentConfig, OffPolicyAgent, load_policy, make_agent, save_policy
-from airl_torchrl.configs import ExpertsRunConfig, RunConfig, VariantsRunConfig, as_dict, parse_config
+from airl_torchrl.configs import (
+    EnvConfig,
+    ExpertsRunConfig,
+    RunConfig,
+    VariantsRunConfig,
+    as_dict,
+    flat,
+    parse_config,
+)
 from airl_torchrl.data import collect_demonstrations, make_replay_buffer, save_demonstrations
 from airl_torchrl.envs import make_env
 from airl_torchrl.logger import RunLogger, wandb_logger
+from airl_torchrl.run_dir import own, prepare_run_dir
 from airl_torchrl.trainer import Trainer, TrainerConfig, seed_everything
 
 
@@ -61,65 +70,12 @@ def job_config(cfg: Any) -> Any:
     return {**to_dict(cfg), "run_dir": hydra_cfg.runtime.output_dir}
 
 
-RUN_MARKERS = ("summary.json", "checkpoint.pt", "eval.csv", "metadata.json")
-
-
-def _pid_alive(pid: int) -> bool:
-    import os
-
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def lock_run_dir(run_dir: Path) -> None:
-    """Refuse a run folder that a live process is writing (``.lock`` holds its PID)."""
-    import atexit
-    import os
-
-    lock = run_dir / ".lock"
-    if lock.exists():
-        try:
-            pid = int(lock.read_text().strip() or 0)
-        except ValueError:
-            pid = 0
-        if pid and pid != os.getpid() and _pid_alive(pid):
-            raise RuntimeError(f"run directory {run_dir} is in use by process {pid} (remove "
-                               f"{lock} if that is wrong)")
-    lock.write_text(str(os.getpid()))
-    atexit.register(lambda: lock.unlink(missing_ok=True))
-
-
-def prepare_run_dir(run_dir: str | Path, overwrite: bool, resume: bool = False) -> Path:
-    """A fresh run folder, locked by this process; an existing run is never overwritten
-    unless ``overwrite``, and is continued with ``resume``."""
-    run_dir = Path(run_dir)
-    if run_dir.exists():
-        lock_run_dir(run_dir)
-        if resume:
-            return run_dir
-    markers = [p for m in RUN_MARKERS for p in run_dir.rglob(m)] if run_dir.exists() else []
-    if markers:
-        if not overwrite:
-            raise FileExistsError(f"run directory {run_dir} already holds a run ({markers[0]}); "
-                                  "pass overwrite=true to replace it (or choose another run_dir)")
-        for p in run_dir.iterdir():  # keep hydra's own log of this invocation, and the lock
-            if p.suffix != ".log" and p.name != ".lock":
-                shutil.rmtree(p) if p.is_dir() else p.unlink()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    lock_run_dir(run_dir)
-    return run_dir
-
-
 @dataclass
 class RunParts:
     """What every training run is made of (the recipes add losses and phases)."""
 
     env_id: str
+    env_cfg: EnvConfig
     env: EnvBase
     eval_env: EnvBase
     agent: OffPolicyAgent
@@ -131,8 +87,13 @@ class RunParts:
         c = self.trainer_cfg
         return make_replay_buffer(c.buffer_size, c.batch_size, self.env.device)
 
-    def checkpoint_meta(self, seed: int) -> dict:
-        return {"env_id": self.env_id, "seed": seed, "agent_config": asdict(self.agent_cfg)}
+    def checkpoint_meta(self, seed: int, **settings) -> dict:
+        """What a checkpoint records of the run; ``config``: the settings a resumed run is
+        checked against (env, agent, trainer, and the builder's own ``settings`` sections)."""
+        sections = {"env": asdict(self.env_cfg), "agent": asdict(self.agent_cfg),
+                    "trainer": asdict(self.trainer_cfg), **settings}
+        return {"env_id": self.env_id, "seed": seed, "agent_config": asdict(self.agent_cfg),
+                "config": flat(sections)}
 
 
 EnvTransforms = Callable[[int], list]  # env i -> its transforms (i = 0 for one env)
@@ -159,7 +120,7 @@ def build_run_parts(cfg: RunConfig, seed: int, run_dir: str | Path,
     loggers = [wandb_logger(run_dir, f"{Path(run_dir).parent.name}-{Path(run_dir).name}",
                             cfg.logger.project, cfg.logger.group, config)] if cfg.logger.wandb else []
     logger = RunLogger(run_dir, config=config, loggers=loggers)
-    return RunParts(env_cfg.id, env, eval_env, agent, cfg.agent, cfg.trainer, logger)
+    return RunParts(env_cfg.id, env_cfg, env, eval_env, agent, cfg.agent, cfg.trainer, logger)
 
 
 def build_rl_run(cfg: RunConfig, seed: int, run_dir: str | Path, **trainer_kwargs) -> Trainer:
@@ -177,7 +138,7 @@ def run_seeds(cfg: RunConfig, run_dir: Path, one_seed: Callable[[int, Path], dic
     as ``[tag] <what, default env.id> seed <k>: <line>``, and left out of the row."""
     rows = []
     for seed in cfg.seeds:
-        row = {"seed": seed, **one_seed(seed, run_dir / f"seed_{seed}")}
+        row = {"seed": seed, **one_seed(seed, own(run_dir / f"seed_{seed}"))}
         print(f"[{tag}] {what or cfg.env.id} seed {seed}: {row.pop('line')}")
         rows.append(row)
     return rows
@@ -225,10 +186,10 @@ def train_experts(cfg) -> dict:
     if d.n_trajectories > 0:
         summary["demos"] = make_demonstrations(
             env_id, [run_dir / f"seed_{r['seed']}" / "expert.pt" for r in best],
-            out=d.out or run_dir / "demos", n_trajectories=d.n_trajectories,
+            out=d.out or own(run_dir / "demos"), n_trajectories=d.n_trajectories,
             subsample=d.subsample, deterministic=d.deterministic, seed=d.seed,
             overwrite=cfg.overwrite or cfg.resume)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    own(run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 
 
@@ -239,9 +200,9 @@ def train_variants(cfg) -> dict:
     runs = cfg.variant_runs()  # every variant checked before the run folder is made
     run_dir = prepare_run_dir(cfg.run_dir, cfg.overwrite, cfg.resume)
     summary = {"env_id": cfg.env.id, "command": command_line(), "config": as_dict(cfg),
-               "variants": {name: train_seeds(c, run_dir / name, tag=name)
+               "variants": {name: train_seeds(c, own(run_dir / name), tag=name)
                             for name, c in runs.items()}}
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    own(run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 
 

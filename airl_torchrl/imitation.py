@@ -162,7 +162,9 @@ def build_imitation_run(cfg: ImitationRunConfig, seed: int, run_dir: str | Path)
                       replay_buffer=replay_buffer, phases=phases,
                       extra_eval_rewards={"learned": loss.reward},
                       extra_state={"discriminator": disc, "discriminator_optimizer": disc_opt},
-                      checkpoint_meta={**p.checkpoint_meta(seed), "reward": reward_meta})
+                      checkpoint_meta={**p.checkpoint_meta(
+                          seed, discriminator=asdict(dcfg), demos=asdict(cfg.demos),
+                          absorbing=absorbing), "reward": reward_meta})
     trainer.reward_loss, trainer.reward_meta = loss, reward_meta
     return trainer
 
@@ -223,7 +225,8 @@ def check_reward_fits(net: LearnedRewardNet, path, env) -> None:
 def train_imitation(cfg) -> dict:
     """Run off-policy AIRL or DAC for each seed of ``cfg``; save each run's policy and, for
     AIRL, its reward artifact. Returns the summary it writes to ``summary.json``."""
-    from airl_torchrl.experiment import command_line, fit, job_config, prepare_run_dir, run_seeds
+    from airl_torchrl.experiment import command_line, fit, job_config, run_seeds
+    from airl_torchrl.run_dir import own, prepare_run_dir
 
     cfg = parse_config(ImitationRunConfig, job_config(cfg))  # checked before the folder is made
     load_expert_data(cfg.demos, cfg.env.id, cfg.absorbing)  # demonstrations that fit the env
@@ -247,5 +250,5 @@ def train_imitation(cfg) -> dict:
     results = run_seeds(cfg, run_dir, one_seed, "imitation")
     summary = {"env_id": env_id, "seeds": results, "command": command_line(),
                "config": as_dict(cfg)}
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    own(run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary

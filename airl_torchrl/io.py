@@ -60,7 +60,7 @@ _MAGIC = b"AIRLCKP1"
 def save_checkpoint(path: str | os.PathLike, state: dict, keep_previous: bool = True) -> None:
     """Atomically save ``state`` with a checksum. With ``keep_previous`` the file being replaced
     is kept as ``<name>.prev`` (until the next save), so a crash at any point leaves a loadable
-    checkpoint (see :func:`load_latest_checkpoint`)."""
+    checkpoint (:class:`airl_torchrl.checkpoints.Checkpoints` falls back to it)."""
     buf = io.BytesIO()
     torch.save(state, buf)
     payload = buf.getvalue()
@@ -87,18 +87,3 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     if sha256_bytes(payload) != digest:
         raise CorruptFileError(f"checkpoint {path} is truncated or corrupt (checksum mismatch)")
     return torch.load(io.BytesIO(payload), map_location=map_location, weights_only=False)
-
-
-def load_latest_checkpoint(path: str | os.PathLike, map_location="cpu") -> tuple[dict, Path]:
-    """Load ``path``, falling back to ``path.prev`` if the newest one is corrupt."""
-    path = Path(path)
-    try:
-        return load_checkpoint(path, map_location), path
-    except CorruptFileError as err:
-        prev = path.with_name(path.name + ".prev")
-        if prev.is_file():
-            import warnings
-
-            warnings.warn(f"{err}; falling back to the previous checkpoint {prev}")
-            return load_checkpoint(prev, map_location), prev
-        raise

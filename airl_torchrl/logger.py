@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -45,7 +46,7 @@ class RunLogger:
 
     def log_eval(self, metrics: Mapping[str, float], step: int) -> None:
         row = {"step": int(step), **{k: float(v) for k, v in metrics.items()}}
-        new = not self.eval_path.exists()
+        new = not self.eval_path.exists() or self.eval_path.stat().st_size == 0
         if self._eval_fields is None:
             self._eval_fields = list(row) if new else next(csv.reader(open(self.eval_path)))
         added = [k for k in row if k not in self._eval_fields]
@@ -54,28 +55,54 @@ class RunLogger:
                 old_rows = list(csv.DictReader(f))
             self._eval_fields += added
             with open(self.eval_path, "w", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=self._eval_fields)
+                writer = csv.DictWriter(f, fieldnames=self._eval_fields, lineterminator="\n")
                 writer.writeheader()
                 writer.writerows(old_rows)  # earlier rows leave the new columns empty
         elif added:
             self._eval_fields += added
         with open(self.eval_path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=self._eval_fields, extrasaction="ignore")
+            writer = csv.DictWriter(f, fieldnames=self._eval_fields, extrasaction="ignore",
+                                    lineterminator="\n")
             if new:
                 writer.writeheader()
             writer.writerow(row)
         self.log({f"eval/{k}": v for k, v in metrics.items()}, step)
 
     def truncate_after(self, step: int) -> None:
-        """Drop logged rows after ``step`` (a resumed run continues from a checkpoint)."""
+        """Drop logged rows after ``step`` (a resumed run continues from a checkpoint), and a
+        row a crash cut short (a last line without its line end, or one that does not parse),
+        with a warning naming the file."""
+        def complete_lines(path: Path) -> list[str]:
+            text = path.read_text()
+            lines = text.splitlines()
+            if lines and not text.endswith("\n"):
+                warnings.warn(f"{path}: its last line was cut short (a killed write); dropped")
+                lines = lines[:-1]
+            return lines
+
         if self.metrics_path.exists():
-            rows = [line for line in self.metrics_path.read_text().splitlines()
-                    if line and json.loads(line)["step"] <= step]
-            self.metrics_path.write_text("".join(r + "\n" for r in rows))
+            kept = []
+            for n, line in enumerate(complete_lines(self.metrics_path), 1):
+                try:
+                    if line and json.loads(line)["step"] <= step:
+                        kept.append(line)
+                except (json.JSONDecodeError, KeyError, TypeError):
+                    warnings.warn(f"{self.metrics_path}: line {n} is not a record; dropped")
+            self.metrics_path.write_text("".join(r + "\n" for r in kept))
         if self.eval_path.exists():
-            lines = self.eval_path.read_text().splitlines()
-            kept = [lines[0]] + [ln for ln in lines[1:] if float(ln.split(",")[0]) <= step]
-            self.eval_path.write_text("".join(ln + "\n" for ln in kept))
+            lines = complete_lines(self.eval_path)
+            header, kept = lines[:1], []
+            for n, line in enumerate(lines[1:], 2):
+                fields = line.split(",")
+                try:
+                    values = [float(f) for f in fields if f != ""]
+                except ValueError:
+                    values = None
+                if values is None or len(fields) != len(header[0].split(",")):
+                    warnings.warn(f"{self.eval_path}: row {n} is not a complete row; dropped")
+                elif values[0] <= step:
+                    kept.append(line)
+            self.eval_path.write_text("".join(ln + "\n" for ln in header + kept))
             self._eval_fields = None
 
     def close(self) -> None:
@@ -107,6 +134,17 @@ def wandb_logger(run_dir: str | os.PathLike, name: str, project: str, group: str
 
 
 def read_eval_csv(path: str | os.PathLike) -> list[dict[str, float]]:
+    """The rows of an ``eval.csv``; a ValueError naming the file when a row is cut short or
+    the steps do not increase (two runs written into one file)."""
     with open(path, newline="") as f:
-        return [{k: float(v) if v != "" else float("nan") for k, v in row.items()}
-                for row in csv.DictReader(f)]
+        reader = csv.DictReader(f)
+        try:
+            rows = [{k: float(v) if v != "" else float("nan") for k, v in row.items()}
+                    for row in reader]
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: row {reader.line_num} is not a complete row") from None
+    steps = [row["step"] for row in rows]
+    if any(b <= a for a, b in zip(steps, steps[1:])):
+        raise ValueError(f"{path}: its steps do not increase ({', '.join(f'{s:g}' for s in steps)}):"
+                         f" more than one run was logged into it")
+    return rows

@@ -43,6 +43,7 @@ def run_quickstart(cfg) -> dict:
     from airl_torchrl.evaluation import evaluate
     from airl_torchrl.experiment import job_config
     from airl_torchrl.plotting import plot_curves
+    from airl_torchrl.run_dir import own
     from airl_torchrl.transfer import run_transfer
 
     cfg = parse_config(QuickstartRunConfig, job_config(cfg))
@@ -72,12 +73,12 @@ def run_quickstart(cfg) -> dict:
         {f"off-policy AIRL on {src}": [run_dir / f"seed_{s}" / "imitation" / "eval.csv" for s in seeds],
          f"SAC on the transferred reward, {summary['target']}":
              [run_dir / f"seed_{s}" / "transfer" / "eval.csv" for s in seeds]},
-        run_dir / "quickstart.png", title="Quickstart: AIRL, then transfer of r_psi",
+        own(run_dir / "quickstart.png"), title="Quickstart: AIRL, then transfer of r_psi",
         hlines={f"expert {summary['target']}": summary["expert_return_target"]}
         if summary.get("expert_return_target") is not None else None,
         ylabel="true return")
     wall = time.perf_counter() - t0
     report = f"{table}\n\nTotal wall time: {wall:.0f} s. Plot: {plot}\n"
-    (run_dir / "results.md").write_text(report)
+    own(run_dir / "results.md").write_text(report)
     print("\n" + report)
     return {**summary, "table": table, "plot": str(plot), "wall_seconds": wall}

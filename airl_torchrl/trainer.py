@@ -15,9 +15,7 @@ any TorchRL logger: ``logger=WandbLogger(...)``), shows progress.
 from __future__ import annotations
 
 import math
-import os
 import random
-import shutil
 import sys
 import time
 import warnings
@@ -34,14 +32,21 @@ from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
 from airl_torchrl.agents import OffPolicyAgent
+from airl_torchrl.checkpoints import LAST_GOOD, LATEST, Checkpoints, load_buffer, save_buffer
 from airl_torchrl.data.replay import make_replay_buffer
+from airl_torchrl.envs import env_rng_state, set_env_rng_state
 from airl_torchrl.evaluation import evaluate, require_one_env
 from airl_torchrl.guard import DivergenceError
-from airl_torchrl.io import load_latest_checkpoint, save_checkpoint
+from airl_torchrl.io import save_checkpoint
 from airl_torchrl.logger import RunLogger
 from airl_torchrl.transforms.absorbing import AbsorbingState
 
 ABSORBING_COUNT = AbsorbingState.COUNT_KEY
+# settings a resumed run takes on (the rest of its checkpoint's config must be unchanged): how
+# long it runs, how often it evaluates, logs and checkpoints, its progress bar
+RESUMABLE = ("trainer.total_steps", "trainer.eval_every", "trainer.eval_episodes",
+             "trainer.checkpoint_every", "trainer.log_every", "trainer.progress",
+             "trainer.save_buffer")
 
 SCHEDULES = ("step", "episode")
 
@@ -64,6 +69,9 @@ class TrainerConfig:
     progress: bool = True
     save_buffer: bool = True  # checkpoints carry the replay buffer, so a run can resume
     eval_critic: bool = False  # also log the critic's error against Monte-Carlo returns
+    # each checkpoint ends the running episodes (treated as at a time limit; the next start from
+    # a reset), as resuming from it does: a killed and resumed run then equals an unbroken one
+    checkpoint_ends_episode: bool = False
 
     def __post_init__(self):
         for name in ("total_steps", "batch_size", "buffer_size", "eval_every", "eval_episodes",
@@ -162,7 +170,9 @@ class Trainer:
         self._last_losses: dict[str, TensorDictBase] = {}
         self._pending_utd = 0.0
         self.steps_per_second = float("nan")
-        self._last_buffer_dir: str | None = None
+        self.checkpoints = Checkpoints(self.run_dir)
+        self._saved_step: int | None = None  # the env step of the last checkpoint
+        self._rng_at_checkpoint: tuple | None = None  # a resumed run's generators, to restore
 
     def progress_note(self) -> str:
         """'N env steps, X steps/s' for the end-of-run line (a resumed, already complete run
@@ -189,19 +199,22 @@ class Trainer:
         else:
             self._last_losses[name] = losses
 
-    def _updates_due(self, data: TensorDictBase) -> int:
+    def _updates_due(self, data: TensorDictBase, ended: torch.Tensor | None = None) -> int:
+        """Updates owed for the transitions ``data`` (one row each): one per transition
+        (``utd_ratio`` each) with the step schedule; with the episode schedule, one per env step
+        of each episode that ends at a row of ``ended`` (default: the done rows)."""
         cfg = self.cfg
         ready = (self.env_steps >= cfg.warmup_steps
                  and len(self.replay_buffer) >= cfg.batch_size)
         if cfg.schedule == "step":
-            n = data.numel()
+            n = data.numel() if ended is None else 0
         else:
-            done = data["next", "done"].reshape(-1)
-            if not done.any():
+            ended = data["next", "done"].reshape(-1) if ended is None else ended
+            if not ended.any():
                 return 0
-            n = data["next", "step_count"].reshape(-1)[done]
+            n = data["next", "step_count"].reshape(-1)[ended]
             if ("next", ABSORBING_COUNT) in data.keys(True):  # T env steps, not T + the s_a steps
-                n = n - data["next", ABSORBING_COUNT].reshape(-1)[done]
+                n = n - data["next", ABSORBING_COUNT].reshape(-1)[ended]
             n = int(n.sum())
         if not ready:
             return 0
@@ -209,6 +222,21 @@ class Trainer:
         k = int(math.floor(self._pending_utd))
         self._pending_utd -= k
         return k
+
+    def _update(self, n: int, collector: Collector) -> None:
+        if n:
+            try:
+                self._run_phases(n)
+            except DivergenceError as err:
+                raise err.locate(self.env_steps, self._save_last_good(err)) from None
+            collector.update_policy_weights_()
+
+    def _end_episodes(self, batch: TensorDictBase, collector: Collector) -> None:
+        """``trainer.checkpoint_ends_episode``: end the running episodes as a resume would (the
+        episode schedule runs their updates, as at a time limit), then reset the envs."""
+        last = batch[..., -1].reshape(-1)  # each env's last frame
+        self._update(self._updates_due(last, ended=~last["next", "done"].reshape(-1)), collector)
+        collector.reset()
 
     # ------------------------------------------------------------------ eval / ckpt
     def evaluate(self) -> dict:
@@ -227,63 +255,93 @@ class Trainer:
                  "episodes": self.episodes, "eval_history": self.eval_history,
                  "pending_utd": self._pending_utd, "trainer_config": asdict(self.cfg),
                  "rng": rng_state(),
+                 "env_rng": {"train": env_rng_state(self.env), "eval": env_rng_state(self.eval_env)},
                  **self.checkpoint_meta}
         for name, obj in self.extra_state.items():
             state[name] = obj.state_dict()
         return state
 
-    def save(self, name: str = "checkpoint.pt") -> Path:
-        """Checkpoint everything a resumed run needs; the replay buffer goes beside it in
-        ``buffer_<env_steps>/`` (kept while a checkpoint or its ``.prev`` refers to it)."""
+    def save(self, name: str = LATEST) -> Path:
+        """Checkpoint everything a resumed run needs; the replay buffer's rows go beside it in
+        ``buffer_<env_steps>/``, with a manifest of their files in the state
+        (:mod:`airl_torchrl.checkpoints`)."""
         path = self.run_dir / name
         state = self.checkpoint_state()
         if self.cfg.save_buffer:
-            buf = self.run_dir / f"buffer_{self.env_steps}"
-            tmp = self.run_dir / f".buffer_{self.env_steps}.tmp"
-            shutil.rmtree(tmp, ignore_errors=True)
-            self.replay_buffer.dumps(tmp)
-            shutil.rmtree(buf, ignore_errors=True)
-            os.replace(tmp, buf)
-            state["buffer_dir"] = buf.name
-        save_checkpoint(path, state)
-        # keep the buffers of this checkpoint and of the previous one (checkpoint.pt.prev)
-        keep = {state.get("buffer_dir"), self._last_buffer_dir}
-        for old in self.run_dir.glob("buffer_*"):
-            if old.name not in keep:
-                shutil.rmtree(old, ignore_errors=True)
-        self._last_buffer_dir = state.get("buffer_dir")
+            folder = f"buffer_{self.env_steps}" + ("_last_good" if name == LAST_GOOD else "")
+            state.update(save_buffer(self.replay_buffer, self.run_dir, folder))
+        save_checkpoint(path, state, keep_previous=name == LATEST)
+        self.checkpoints.saved(name, state.get("buffer_dir"))
+        if name == LATEST:
+            self._saved_step = self.env_steps
         return path
 
     def _save_last_good(self, err: DivergenceError) -> str:
         if err.state_is_good:  # the bad step was not applied: the current state is good
-            return str(self.save("checkpoint_last_good.pt"))
-        good = self.run_dir / "checkpoint.pt"
+            return str(self.save(LAST_GOOD))
+        good = self.run_dir / LATEST
         return str(good) if good.exists() else "none (diverged before the first checkpoint)"
 
-    def resume(self, name: str = "checkpoint.pt") -> bool:
-        """Continue from the last good checkpoint in the run folder (falling back to the previous
-        one if the last is corrupt); logs after it are dropped, so the evaluation log has no gap
-        and no duplicate. Returns False when there is no checkpoint to resume from."""
-        path = self.run_dir / name
-        if not path.exists() and not path.with_name(name + ".prev").exists():
+    def resume(self) -> bool:
+        """Continue from the run folder's last good checkpoint (its state and its buffer checked
+        first; the previous one, as a whole, when either is damaged or missing); logs after it
+        are dropped, so the evaluation log has no gap and no duplicate. Without a checkpoint
+        the run starts from the beginning, its logs emptied; returns False then."""
+        found = self.checkpoints.latest_good()
+        if found is None:
+            if self.logger is not None:
+                self.logger.truncate_after(-1)
+            print(f"[resume] {self.run_dir}: no checkpoint yet, starting from the beginning")
             return False
-        state, used = load_latest_checkpoint(path)
+        state, used = found
+        self._check_resumable(state.get("config"))
         self.agent.load_state_dict_full(state["agent"])
         for key, obj in self.extra_state.items():
             obj.load_state_dict(state[key])
         self.env_steps, self.episodes = int(state["env_steps"]), int(state["episodes"])
         self.eval_history = list(state["eval_history"])
         self._pending_utd = float(state.get("pending_utd", 0.0))
-        set_rng_state(state["rng"])
-        self._last_buffer_dir = state.get("buffer_dir")
+        self._rng_at_checkpoint = (state["rng"], state.get("env_rng", {}))
+        self._restore_rng()
         if state.get("buffer_dir"):
-            self.replay_buffer.empty()
-            self.replay_buffer.loads(self.run_dir / state["buffer_dir"])
+            load_buffer(self.replay_buffer, self.run_dir, state)
         if self.logger is not None:
             self.logger.truncate_after(self.env_steps)
-        print(f"[resume] {self.run_dir}: from {used.name} at env step {self.env_steps} "
+        self._saved_step = self.env_steps
+        print(f"[resume] {self.run_dir}: from {used} at env step {self.env_steps} "
               f"({len(self.replay_buffer)} transitions in the buffer)")
         return True
+
+    def _restore_rng(self) -> None:
+        rng, env_rng = self._rng_at_checkpoint
+        set_rng_state(rng)
+        self._set_env_rng(env_rng)
+
+    def _set_env_rng(self, saved: Mapping) -> None:
+        """The envs' generators as they were at the checkpoint, so that the resumed run does not
+        replay the first episodes' start states; a batched train env (whose workers' generators
+        are not saved) is re-seeded from the run's seed and the env step instead."""
+        for env, state in ((self.env, saved.get("train")), (self.eval_env, saved.get("eval"))):
+            if state is not None and env_rng_state(env) is not None:
+                set_env_rng_state(env, state)
+            elif env is self.env:
+                seed = int(self.checkpoint_meta.get("seed", 0))
+                env.set_seed((seed * 1_000_003 + self.env_steps) % 2**31)
+
+    def _check_resumable(self, saved: Mapping | None) -> None:
+        """Refuse to resume with settings the checkpoint's run cannot take on (a changed
+        learning rate would be ignored by the loaded optimizers, changed widths would not load),
+        naming each with its two values; :data:`RESUMABLE` may change."""
+        current = self.checkpoint_meta.get("config")
+        if saved is None or current is None:  # a checkpoint of an older version, or a bare Trainer
+            return
+        changed = [f"{k} {saved.get(k, '(unset)')!r} -> {current.get(k, '(unset)')!r}"
+                   for k in sorted(set(saved) | set(current))
+                   if k not in RESUMABLE and saved.get(k) != current.get(k)]
+        if changed:
+            raise ValueError(f"resume=true with settings this run cannot take on: "
+                             f"{', '.join(changed)}; resume with the run's own settings (its "
+                             f"config.json) or start a new run (another run_dir, or overwrite=true)")
 
     def _log_losses(self) -> None:
         if self.logger is None or not self._last_losses:
@@ -314,6 +372,12 @@ class Trainer:
         collector = Collector(self.env, self.agent.policy_explore, frames_per_batch=fpb,
                               total_frames=int(math.ceil(remaining / fpb)) * fpb,
                               init_random_frames=warmup_left)
+        if self._rng_at_checkpoint is not None:
+            # making the collector drew from the generators (a dry run of the policy, a reset):
+            # start, as the unbroken run did after the checkpoint, from their saved states
+            self._restore_rng()
+            collector.reset()
+            self._rng_at_checkpoint = None
         ckpt_every = cfg.checkpoint_every or cfg.eval_every
         bar = tqdm(total=cfg.total_steps, initial=self.env_steps, disable=not cfg.progress,
                    dynamic_ncols=True, desc=str(self.run_dir.name),
@@ -321,18 +385,12 @@ class Trainer:
         t0, steps0 = time.perf_counter(), self.env_steps
         last_eval = float("nan")
         try:
-            for data in collector:
-                data = data.reshape(-1)  # [envs, time] -> one row per transition
+            for batch in collector:
+                data = batch.reshape(-1)  # [envs, time] -> one row per transition
                 self.replay_buffer.extend(data)
                 self.env_steps += data.numel()
                 self.episodes += int(data["next", "done"].sum())
-                n = self._updates_due(data)
-                if n:
-                    try:
-                        self._run_phases(n)
-                    except DivergenceError as err:
-                        raise err.locate(self.env_steps, self._save_last_good(err)) from None
-                    collector.update_policy_weights_()
+                self._update(self._updates_due(data), collector)
                 bar.update(data.numel())
                 logged = self.env_steps % cfg.log_every < fpb
                 evaluated = self.env_steps % cfg.eval_every < fpb
@@ -343,12 +401,16 @@ class Trainer:
                 if logged or evaluated:
                     sps = (self.env_steps - steps0) / (time.perf_counter() - t0)
                     bar.set_postfix(sps=f"{sps:.0f}", eval_return=f"{last_eval:.2f}")
-                if self.env_steps % ckpt_every < fpb:
-                    self.save()
                 if self.env_steps >= cfg.total_steps:
                     break
-        except BaseException:
+                if self.env_steps % ckpt_every < fpb:
+                    self.save()
+                    if cfg.checkpoint_ends_episode:
+                        self._end_episodes(batch, collector)
+        except BaseException as err:
             bar.close()
+            # not a wrong input: the CLI shows its traceback (airl_torchrl.cli.console)
+            err.during_training = True
             raise
         finally:
             collector.shutdown(close_env=False)
@@ -356,6 +418,7 @@ class Trainer:
             self.steps_per_second = (self.env_steps - steps0) / max(elapsed, 1e-9)
         if not self.eval_history or self.eval_history[-1]["step"] != self.env_steps:
             self.evaluate()
+        if self._saved_step != self.env_steps:  # the final state is always checkpointed
             self.save()
         if self.eval_history:  # the bar's last line shows the final evaluation
             bar.set_postfix(sps=f"{self.steps_per_second:.0f}",  # close() prints it once

@@ -125,13 +125,17 @@ def build_transfer_run(cfg: TransferRunConfig, seed: int, run_dir: Path, reward_
         set_mcp_trainable(agent.policy_eval, t.mcp_train)
     return Trainer(p.trainer_cfg, p.env, p.eval_env, agent, run_dir, logger=p.logger,
                    replay_buffer=p.replay_buffer(), extra_eval_rewards={"learned": reward},
-                   checkpoint_meta={**p.checkpoint_meta(seed), "reward_artifact": str(reward_path),
+                   # the stage's agent and trainer are checked as such on resume
+                   checkpoint_meta={**p.checkpoint_meta(seed, transfer={
+                       k: v for k, v in dataclasses.asdict(t).items() if k not in ("agent", "trainer")}),
+                                    "reward_artifact": str(reward_path),
                                     "absorbing": absorbing})
 
 
 def run_transfer(cfg) -> dict:
     """Imitation stage (unless ``transfer.reward`` is given) then transfer stage, per seed."""
-    from airl_torchrl.experiment import command_line, fit, job_config, prepare_run_dir, run_seeds
+    from airl_torchrl.experiment import command_line, fit, job_config, run_seeds
+    from airl_torchrl.run_dir import own, prepare_run_dir
 
     cfg = parse_config(TransferRunConfig, job_config(cfg))  # both stages checked here
     check_transfer_inputs(cfg)
@@ -176,5 +180,5 @@ def run_transfer(cfg) -> dict:
         expert = None
     summary = {"source": cfg.env.id, "target": target, "expert_return_target": expert,
                "seeds": results, "command": command_line(), "config": as_dict(cfg)}
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    own(run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary

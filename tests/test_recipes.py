@@ -110,19 +110,3 @@ def test_doubly_robust_recipe_runs_every_variant(tmp_path):
         assert (tmp_path / name / "seed_0" / "eval.csv").is_file()
     metrics = (tmp_path / "dr_ddpg_q_only" / "seed_0" / "metrics.jsonl").read_text()
     assert "loss_q_hat" in metrics and "loss_q_hat" not in (tmp_path / "ddpg" / "seed_0" / "metrics.jsonl").read_text()
-
-
-def test_a_run_folder_in_use_by_a_live_process_is_refused(tmp_path):
-    from airl_torchrl.experiment import prepare_run_dir
-
-    run = tmp_path / "run"
-    run.mkdir()
-    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
-    try:
-        (run / ".lock").write_text(str(sleeper.pid))
-        with pytest.raises(RuntimeError, match=f"in use by process {sleeper.pid}"):
-            prepare_run_dir(run, overwrite=True)
-    finally:
-        sleeper.kill()
-        sleeper.wait()
-    assert prepare_run_dir(run, overwrite=False) == run  # a stale lock is taken over

@@ -11,6 +11,7 @@ import pytest
 import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from airl_torchrl.checkpoints import load_buffer
 from airl_torchrl.io import load_checkpoint
 from airl_torchrl.logger import read_eval_csv
 
@@ -83,7 +84,7 @@ def test_killed_run_resumes_without_gaps(tmp_path):
     final = load_checkpoint(seed_dir / "checkpoint.pt")
     assert final["env_steps"] == 1200 and final["agent"]["num_updates"] >= 1000
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(5000))
-    rb.loads(seed_dir / final["buffer_dir"])
+    load_buffer(rb, seed_dir, final)
     assert len(rb) == 1200  # the restored buffer plus what was collected after resuming
     assert len(list(seed_dir.glob("buffer_*"))) <= 2
     assert (run / "demos" / "metadata.json").is_file()
@@ -116,3 +117,37 @@ def test_a_resumed_run_continues_the_same_wandb_run(tmp_path, monkeypatch):
     runs = sorted(p.name for p in (run / "seed_0" / "wandb").glob("offline-run-*"))
     assert len(runs) == 2 and all(name.endswith(f"-{run_id}") for name in runs)
     assert [r["step"] for r in read_eval_csv(run / "seed_0" / "eval.csv")] == [100, 200, 300]
+
+
+def test_a_sigkilled_and_resumed_run_equals_an_unbroken_one(tmp_path):
+    """With ``trainer.checkpoint_ends_episode=true`` (checkpoints every 150 steps, mid-episode:
+    Pendulum's episodes are 200 steps) a run SIGKILL'd after a checkpoint and resumed writes the
+    unbroken run's eval.csv to the last digit."""
+    opts = ("trainer.eval_every=150", "trainer.checkpoint_ends_episode=true",
+            "demos.n_trajectories=0")
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    unbroken = tmp_path / "unbroken"
+    out = subprocess.run(recipe(unbroken, *opts), env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    run = tmp_path / "killed"
+    proc = subprocess.Popen(recipe(run, *opts), env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    ckpt = run / "seed_0" / "checkpoint.pt"
+    deadline = time.time() + 240
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            try:
+                if load_checkpoint(ckpt)["env_steps"] >= 450:
+                    break
+            except Exception:  # noqa: BLE001 - not written yet, or being replaced
+                pass
+            time.sleep(0.05)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    out = subprocess.run(recipe(run, *opts, "resume=true"), env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "[resume]" in out.stdout and "at env step 1200" not in out.stdout  # it was cut short
+    assert ((run / "seed_0" / "eval.csv").read_text()
+            == (unbroken / "seed_0" / "eval.csv").read_text())

@@ -7,7 +7,8 @@ from tensordict import TensorDict
 
 from airl_torchrl import make_env
 from airl_torchrl.agents import AgentConfig, make_agent
-from airl_torchrl.io import CorruptFileError, load_checkpoint, load_latest_checkpoint, save_checkpoint
+from airl_torchrl.checkpoints import Checkpoints
+from airl_torchrl.io import CorruptFileError, load_checkpoint, save_checkpoint
 from airl_torchrl.logger import RunLogger, read_eval_csv
 from airl_torchrl.trainer import Trainer, TrainerConfig, seed_everything
 
@@ -78,7 +79,7 @@ def test_a_run_with_no_update_is_warned_of():
 
 
 def test_truncated_checkpoint_is_detected_and_previous_is_used(tmp_path):
-    path = tmp_path / "c.pt"
+    path = tmp_path / "checkpoint.pt"
     save_checkpoint(path, {"v": 1})
     save_checkpoint(path, {"v": 2})
     full = path.read_bytes()
@@ -88,9 +89,11 @@ def test_truncated_checkpoint_is_detected_and_previous_is_used(tmp_path):
     path.write_bytes(full[:50])  # cut inside the header
     with pytest.raises(CorruptFileError, match="truncated"):
         load_checkpoint(path)
-    with pytest.warns(UserWarning, match="falling back"):
-        state, used = load_latest_checkpoint(path)
-    assert state["v"] == 1 and used.name == "c.pt.prev"
+    with pytest.warns(UserWarning, match="resuming from the previous checkpoint"):
+        state, used = Checkpoints(tmp_path).latest_good()
+    assert state["v"] == 1 and used == "checkpoint.pt.prev"
+    # the previous one is now the latest; the damaged one is set aside, not overwritten later
+    assert load_checkpoint(path)["v"] == 1 and (tmp_path / "checkpoint.pt.corrupt").exists()
     (tmp_path / "junk.pt").write_bytes(b"hello")
     with pytest.raises(CorruptFileError, match="not an airl_torchrl checkpoint|truncated"):
         load_checkpoint(tmp_path / "junk.pt")

@@ -363,6 +363,17 @@ def as_dict(cfg) -> dict:
     return dataclasses.asdict(cfg)
 
 
+def flat(values: Mapping, prefix: str = "") -> dict[str, Any]:
+    """``{"agent": {"lr": 1e-3}}`` as ``{"agent.lr": 1e-3}`` (tuples as lists)."""
+    out = {}
+    for key, value in values.items():
+        if isinstance(value, Mapping) and value:
+            out.update(flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
 def register_schemas() -> None:
     """Put the schemas in hydra's ConfigStore (``<name>_schema``), where the YAML files of
     this folder find them."""
@@ -378,5 +389,5 @@ register_schemas()
 __all__ = ["EnvConfig", "LoggerConfig", "RunConfig", "ExpertsRunConfig", "ImitationRunConfig",
            "TransferRunConfig", "QuickstartRunConfig", "VariantsRunConfig", "ExpertsSection",
            "DemoCollection", "Demos", "TransferSection", "parse_config", "parse_composed",
-           "config_error",
+           "config_error", "flat",
            "as_dict", "SCHEMAS"]

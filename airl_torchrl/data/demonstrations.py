@@ -13,6 +13,7 @@ import json
 import os
 import platform
 import shutil
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -25,11 +26,12 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from airl_torchrl.data.replay import make_replay_buffer
 from airl_torchrl.envs import env_shapes
-from airl_torchrl.io import CorruptFileError, atomic_write_json, sha256_file
+from airl_torchrl.transforms.absorbing import has_absorbing_state
+from airl_torchrl.io import CorruptFileError, atomic_write_json, sha256_bytes, sha256_file
 
 TED_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
             ("next", "done"), ("next", "terminated"), ("next", "truncated"))
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: metadata.json's own fields are checksummed too ("metadata_sha256")
 
 
 class DemonstrationError(ValueError):
@@ -85,7 +87,7 @@ class Demonstrations:
             if mine != shapes[name]:
                 hint = ""
                 if name == "observation" and mine[:-1] == shapes[name][:-1]:
-                    if mine[-1] + 1 == shapes[name][-1]:
+                    if mine[-1] + 1 == shapes[name][-1] and has_absorbing_state(env):
                         hint = ("; the learner uses absorbing states but the demonstrations are not "
                                 "wrapped (airl_torchrl.transforms.wrap_absorbing_demonstrations)")
                     elif mine[-1] == shapes[name][-1] + 1 and self.metadata.get("absorbing"):
@@ -127,6 +129,13 @@ def validate_ted(data: TensorDictBase, source: str = "demonstrations") -> None:
             raise DemonstrationError(f"{source} has {n} non-finite (NaN/inf) values in {key!r}")
 
 
+def metadata_checksum(meta: dict) -> str:
+    """sha256 of the metadata's fields (all but the checksums), as canonical JSON: editing one
+    (``subsample`` weighs DAC's demonstrations, ``env_id`` is checked against the env) is seen."""
+    fields = {k: v for k, v in meta.items() if k not in ("checksums", "metadata_sha256")}
+    return sha256_bytes(json.dumps(fields, sort_keys=True, default=str).encode())
+
+
 def _file_checksums(folder: Path) -> dict[str, str]:
     return {str(p.relative_to(folder)): sha256_file(p)
             for p in sorted(folder.rglob("*")) if p.is_file()}
@@ -150,6 +159,7 @@ def save_demonstrations(path: str | os.PathLike, data: TensorDictBase, metadata:
                 "action_shape": list(data["action"].shape[1:]), "versions": package_versions()}
     meta = {**{k: v for k, v in metadata.items() if k != "checksums"}, **computed}
     meta["checksums"] = _file_checksums(tmp / "data")
+    meta["metadata_sha256"] = metadata_checksum(json.loads(json.dumps(meta, default=str)))
     atomic_write_json(tmp / "metadata.json", meta)
     old = path.with_name(f".{path.name}.old")
     if path.exists():  # keep the old dataset until the new one is in place
@@ -181,6 +191,13 @@ def load_demonstrations(path: str | os.PathLike, env: EnvBase | None = None,
         if bad or not expected:
             raise CorruptFileError(f"demonstration dataset {path} is truncated or corrupt: "
                                    f"files {bad or ['data/']} do not match their checksums")
+        if "metadata_sha256" not in meta:
+            warnings.warn(f"{meta_path} has no checksum of its own fields (written by an older "
+                          f"version): edits to it cannot be detected; save the dataset again "
+                          f"(save_demonstrations) to add one")
+        elif metadata_checksum(meta) != meta["metadata_sha256"]:
+            raise CorruptFileError(f"{meta_path} was edited or is corrupt: its fields do not "
+                                   f"match their checksum (metadata_sha256)")
     try:
         data = TensorDict.load_memmap(path / "data")
     except Exception as err:  # noqa: BLE001 - any failure here means an unreadable dataset

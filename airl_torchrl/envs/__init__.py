@@ -123,6 +123,28 @@ def _env_i(per_env: Callable[[int], Sequence[Transform]], i: int, _: int) -> lis
     return list(per_env(i))
 
 
+def _gym_env(env: EnvBase):
+    """The gymnasium env under a one-env TorchRL env (GymEnv, maybe transformed); else None."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    return base.env.unwrapped if isinstance(base, GymEnv) else None
+
+
+def env_rng_state(env: EnvBase) -> dict | None:
+    """The state of the generator a one-env gymnasium env draws its start states from (numpy's
+    ``np_random``), for a checkpoint; None for a batched env (its workers' generators are
+    theirs) or an env that is not gymnasium's."""
+    gym_env = _gym_env(env)
+    return None if gym_env is None else gym_env.np_random.bit_generator.state
+
+
+def set_env_rng_state(env: EnvBase, state: dict) -> None:
+    """Put back :func:`env_rng_state`'s generator state."""
+    gym_env = _gym_env(env)
+    if gym_env is None:
+        raise ValueError(f"{type(env).__name__} has no gymnasium generator to restore")
+    gym_env.np_random.bit_generator.state = state
+
+
 def env_shapes(env: EnvBase) -> dict:
     """Observation and action shapes of one env of a TorchRL env, batched or not (for dataset
     and artifact checks): a batched env's batch dimensions are left out."""
@@ -133,5 +155,5 @@ def env_shapes(env: EnvBase) -> dict:
     }
 
 
-__all__ = ["make_env", "env_shapes", "register_airl_envs", "check_env_id", "KNOWN_ENVS", "BATCHED",
+__all__ = ["make_env", "env_shapes", "env_rng_state", "set_env_rng_state", "register_airl_envs", "check_env_id", "KNOWN_ENVS", "BATCHED",
            "UnknownEnvError", "MUJOCO_TASKS", "AIRL_TASKS", "QUICK_TASKS"]
