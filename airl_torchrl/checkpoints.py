@@ -62,6 +62,7 @@ def check_buffer(run_dir: Path, state: dict) -> None:
     sizes = {str(p.relative_to(folder)): p.stat().st_size
              for p in folder.rglob("*") if p.is_file()}
     bad = sorted(f for f, (size, _) in expected.items() if sizes.get(f) != size)
+    bad += sorted(f for f in sizes if f not in expected)  # a file no checkpoint wrote
     bad += sorted(f for f, (size, digest) in expected.items()
                   if f not in bad and sha256_file(folder / f) != digest)
     if bad:
@@ -118,7 +119,7 @@ class Checkpoints:
         push the good one out). None when the run has no checkpoint; CorruptFileError, naming
         what is wrong with each, when none is usable."""
         remove_stale_temporaries(self.run_dir)
-        self._note_last_good()
+        self._note(LAST_GOOD)
         problems, missing = [], 0
         for name in (LATEST, PREVIOUS):
             path = self.run_dir / name
@@ -138,18 +139,21 @@ class Checkpoints:
                 if latest.exists():
                     os.replace(latest, latest.with_name(LATEST + ".corrupt"))
                 os.replace(path, latest)  # .prev becomes the latest
+            else:
+                self._note(PREVIOUS)  # .prev stays a fallback: its buffer is kept
             self.buffers[LATEST] = state.get("buffer_dir")
             return state, name
         if missing == len(problems):  # neither file: the run has no checkpoint yet
             return None
         raise CorruptFileError("no usable checkpoint to resume from: " + "; ".join(problems))
 
-    def _note_last_good(self) -> None:
-        """Keep the buffer of a ``checkpoint_last_good.pt`` the run already has."""
-        path = self.run_dir / LAST_GOOD
+    def _note(self, name: str) -> None:
+        """Record the buffer of checkpoint file ``name`` where the run has one (so that it is
+        kept); a damaged one is left as it is."""
+        path = self.run_dir / name
         if path.exists():
             try:
-                self.buffers[LAST_GOOD] = load_checkpoint(path).get("buffer_dir")
+                self.buffers[name] = load_checkpoint(path).get("buffer_dir")
             except CorruptFileError as err:
                 warnings.warn(f"{err}; it is left as it is")
 

@@ -138,7 +138,12 @@ def run_seeds(cfg: RunConfig, run_dir: Path, one_seed: Callable[[int, Path], dic
     as ``[tag] <what, default env.id> seed <k>: <line>``, and left out of the row."""
     rows = []
     for seed in cfg.seeds:
-        row = {"seed": seed, **one_seed(seed, own(run_dir / f"seed_{seed}"))}
+        try:
+            row = {"seed": seed, **one_seed(seed, own(run_dir / f"seed_{seed}"))}
+        except Exception as err:  # inputs were checked at the entry: this is a failure to see
+            if not hasattr(err, "during_training"):
+                err.during_training = True
+            raise
         print(f"[{tag}] {what or cfg.env.id} seed {seed}: {row.pop('line')}")
         rows.append(row)
     return rows

@@ -9,11 +9,14 @@ same wandb run.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence
+
+from airl_torchrl.io import atomic_write_bytes, atomic_write_json
 
 
 def wandb_mode() -> str:
@@ -34,8 +37,15 @@ class RunLogger:
         self.eval_path = self.run_dir / "eval.csv"
         self._eval_fields: list[str] | None = None
         self.loggers = list(loggers)
-        if config is not None:
-            (self.run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
+        self.config = config
+        if not (self.run_dir / "config.json").exists():
+            self.write_config()
+
+    def write_config(self) -> None:
+        """Write ``config.json`` (the trainer rewrites it once a resumed run's settings are
+        accepted: an existing one stays as it is until then)."""
+        if self.config is not None:
+            atomic_write_json(self.run_dir / "config.json", self.config)
 
     def log(self, metrics: Mapping[str, float], step: int) -> None:
         row = {"step": int(step), **{k: float(v) for k, v in metrics.items()}}
@@ -54,10 +64,11 @@ class RunLogger:
             with open(self.eval_path, newline="") as f:
                 old_rows = list(csv.DictReader(f))
             self._eval_fields += added
-            with open(self.eval_path, "w", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=self._eval_fields, lineterminator="\n")
-                writer.writeheader()
-                writer.writerows(old_rows)  # earlier rows leave the new columns empty
+            text = io.StringIO()
+            writer = csv.DictWriter(text, fieldnames=self._eval_fields, lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(old_rows)  # earlier rows leave the new columns empty
+            atomic_write_bytes(self.eval_path, text.getvalue().encode())
         elif added:
             self._eval_fields += added
         with open(self.eval_path, "a", newline="") as f:
@@ -88,7 +99,7 @@ class RunLogger:
                         kept.append(line)
                 except (json.JSONDecodeError, KeyError, TypeError):
                     warnings.warn(f"{self.metrics_path}: line {n} is not a record; dropped")
-            self.metrics_path.write_text("".join(r + "\n" for r in kept))
+            atomic_write_bytes(self.metrics_path, "".join(r + "\n" for r in kept).encode())
         if self.eval_path.exists():
             lines = complete_lines(self.eval_path)
             header, kept = lines[:1], []
@@ -102,7 +113,7 @@ class RunLogger:
                     warnings.warn(f"{self.eval_path}: row {n} is not a complete row; dropped")
                 elif values[0] <= step:
                     kept.append(line)
-            self.eval_path.write_text("".join(ln + "\n" for ln in header + kept))
+            atomic_write_bytes(self.eval_path, "".join(ln + "\n" for ln in header + kept).encode())
             self._eval_fields = None
 
     def close(self) -> None:

@@ -76,7 +76,13 @@ def prepare_run_dir(run_dir: str | Path, overwrite: bool, resume: bool = False) 
     is no run; a folder holding a run this version did not record (no manifest)."""
     run_dir = Path(run_dir)
     manifest = _manifest(run_dir)
+    looks_like_a_run = run_dir.is_dir() and ((run_dir / "summary.json").exists()
+                                             or any(run_dir.glob("seed_*")))
     if resume:
+        if manifest is None and looks_like_a_run:
+            raise ValueError(f"resume=true, but {run_dir} holds a run of an older version (no "
+                             f"{MANIFEST}): its checkpoints cannot be checked, so it cannot be "
+                             f"resumed; start a new run (another run_dir)")
         if manifest is None:
             raise ValueError(f"resume=true, but {run_dir} holds no run to resume (a mistyped "
                              f"run_dir?); leave resume=true out to start a run there")
@@ -92,7 +98,7 @@ def prepare_run_dir(run_dir: str | Path, overwrite: bool, resume: bool = False) 
         for entry in manifest["entries"]:
             target = run_dir / entry
             shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
-    elif run_dir.is_dir() and ((run_dir / "summary.json").exists() or any(run_dir.glob("seed_*"))):
+    elif looks_like_a_run:
         raise FileExistsError(f"run directory {run_dir} holds a run that no manifest records (of "
                               "an older version, or not ours): move it away or choose another "
                               "run_dir; nothing was deleted")

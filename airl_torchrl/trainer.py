@@ -231,12 +231,17 @@ class Trainer:
                 raise err.locate(self.env_steps, self._save_last_good(err)) from None
             collector.update_policy_weights_()
 
+    def _checkpoint(self, batch: TensorDictBase, collector: Collector) -> None:
+        if self.cfg.checkpoint_ends_episode:  # the cut episodes' updates, then the save
+            self._end_episodes(batch, collector)
+        self.save()
+
     def _end_episodes(self, batch: TensorDictBase, collector: Collector) -> None:
         """``trainer.checkpoint_ends_episode``: end the running episodes as a resume would (the
-        episode schedule runs their updates, as at a time limit), then reset the envs."""
+        episode schedule runs their updates, as at a time limit); the envs are reset after the
+        checkpoint."""
         last = batch[..., -1].reshape(-1)  # each env's last frame
         self._update(self._updates_due(last, ended=~last["next", "done"].reshape(-1)), collector)
-        collector.reset()
 
     # ------------------------------------------------------------------ eval / ckpt
     def evaluate(self) -> dict:
@@ -283,6 +288,13 @@ class Trainer:
         return str(good) if good.exists() else "none (diverged before the first checkpoint)"
 
     def resume(self) -> bool:
+        try:
+            return self._resume()
+        except Exception as err:  # a damaged run folder, changed settings: one line in the CLI
+            err.during_training = False
+            raise
+
+    def _resume(self) -> bool:
         """Continue from the run folder's last good checkpoint (its state and its buffer checked
         first; the previous one, as a whole, when either is damaged or missing); logs after it
         are dropped, so the evaluation log has no gap and no duplicate. Without a checkpoint
@@ -365,6 +377,8 @@ class Trainer:
         remaining = cfg.total_steps - self.env_steps
         if remaining <= 0:
             return self.eval_history[-1] if self.eval_history else {}
+        if self.logger is not None:  # a resumed run's settings were accepted: record them
+            self.logger.write_config()
         fpb = self.frames_per_batch
         warmup_left = max(cfg.warmup_steps - self.env_steps, 0)
         # the env stays open after the collector: train() may be called again (the trainer's
@@ -404,9 +418,14 @@ class Trainer:
                 if self.env_steps >= cfg.total_steps:
                     break
                 if self.env_steps % ckpt_every < fpb:
-                    self.save()
+                    self._checkpoint(batch, collector)
                     if cfg.checkpoint_ends_episode:
-                        self._end_episodes(batch, collector)
+                        collector.reset()
+            self.steps_per_second = (self.env_steps - steps0) / max(time.perf_counter() - t0, 1e-9)
+            if not self.eval_history or self.eval_history[-1]["step"] != self.env_steps:
+                self.evaluate()
+            if self._saved_step != self.env_steps:  # the final state is always checkpointed
+                self._checkpoint(batch, collector)
         except BaseException as err:
             bar.close()
             # not a wrong input: the CLI shows its traceback (airl_torchrl.cli.console)
@@ -414,12 +433,6 @@ class Trainer:
             raise
         finally:
             collector.shutdown(close_env=False)
-            elapsed = time.perf_counter() - t0
-            self.steps_per_second = (self.env_steps - steps0) / max(elapsed, 1e-9)
-        if not self.eval_history or self.eval_history[-1]["step"] != self.env_steps:
-            self.evaluate()
-        if self._saved_step != self.env_steps:  # the final state is always checkpointed
-            self.save()
         if self.eval_history:  # the bar's last line shows the final evaluation
             bar.set_postfix(sps=f"{self.steps_per_second:.0f}",  # close() prints it once
                             eval_return=f"{self.eval_history[-1]['return']:.2f}", refresh=False)

@@ -1,7 +1,8 @@
 """Kill-at-random trials (slow: ``python -m pytest -m slow tests/test_kill_trials.py``).
 
 Each trial SIGKILLs a real expert run (Pendulum-v1, 1,200 steps, checkpoints every 150 steps,
-mid-episode, with ``trainer.checkpoint_ends_episode=true``) at a random moment, from before the
+mid-episode, with ``trainer.checkpoint_ends_episode=true``; half the trials with the per-episode
+update schedule) at a random moment, from before the
 run folder exists to the demonstrations being written, then runs the same command with
 ``resume=true`` (without it when the kill came before the run folder was recorded, which
 ``resume=true`` refuses), and sometimes kills the resumed run too. Every trial must end with the
@@ -22,6 +23,7 @@ from airl_torchrl.run_dir import MANIFEST
 from tests.test_resume import recipe
 
 OPTS = ("trainer.eval_every=150", "trainer.checkpoint_ends_episode=true")
+SCHEDULES = ("step", "episode")  # odd trials update per episode (Algorithm 1's schedule)
 ENV = {**os.environ, "PYTHONWARNINGS": "ignore", "OMP_NUM_THREADS": "1"}
 TRIALS = 20
 
@@ -42,27 +44,33 @@ def _run(cmd, kill_after: float | None = None) -> int | None:
 
 @pytest.fixture(scope="module")
 def unbroken(tmp_path_factory):
-    run = tmp_path_factory.mktemp("unbroken") / "run"
-    t0 = time.perf_counter()
-    assert _run(recipe(run, *OPTS)) == 0
-    return run, time.perf_counter() - t0
+    """Per update schedule: the unbroken run's folder and how long it took."""
+    runs = {}
+    for schedule in SCHEDULES:
+        run = tmp_path_factory.mktemp(f"unbroken_{schedule}") / "run"
+        t0 = time.perf_counter()
+        assert _run(recipe(run, *OPTS, f"trainer.schedule={schedule}")) == 0
+        runs[schedule] = run, time.perf_counter() - t0
+    return runs
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("trial", range(TRIALS))
 def test_a_run_killed_at_a_random_moment_resumes_to_the_unbroken_result(trial, unbroken, tmp_path):
-    reference, duration = unbroken
+    schedule = SCHEDULES[trial % 2]
+    reference, duration = unbroken[schedule]
+    opts = (*OPTS, f"trainer.schedule={schedule}")
     rng = random.Random(trial)
     run = tmp_path / "run"
     kills = [rng.uniform(0.0, duration * 1.05)]
     if rng.random() < 0.3:  # the resumed run is killed too
         kills.append(rng.uniform(0.0, duration))
-    code = _run(recipe(run, *OPTS), kill_after=kills[0])
+    code = _run(recipe(run, *opts), kill_after=kills[0])
     for kill in [*kills[1:], None]:
         if code == 0:
             break
         resume = ["resume=true"] if (run / MANIFEST).is_file() else []
-        code = _run(recipe(run, *OPTS, *resume), kill_after=kill)
+        code = _run(recipe(run, *opts, *resume), kill_after=kill)
     assert code == 0, f"trial {trial} (kills at {kills}) ended with {code}"
     seed_dir = run / "seed_0"
     assert (seed_dir / "eval.csv").read_text() == (reference / "seed_0" / "eval.csv").read_text()

@@ -1,4 +1,4 @@
-"""What a resume reads is checked, kept and refused as docs/reliability.md promises: damaged
+"""What a resume reads is checked, kept and refused as docs/concepts/reliability.md promises: damaged
 buffers, changed settings, logs without a checkpoint, the final state, divergence fallbacks, the
 envs' generators, demonstration metadata, and the smaller cases (one test per case)."""
 import json
@@ -190,26 +190,97 @@ def test_the_envs_generators_continue_after_resume(tmp_path):
     t.close()
 
 
-def test_with_checkpoint_ends_episode_a_resumed_run_equals_an_unbroken_one(tmp_path):
-    """Checkpoints mid-episode (every 150 steps, Pendulum's episodes are 200): the resumed
-    run's evaluations equal the unbroken run's to the last digit. (A SIGKILL'd process:
-    tests/test_resume.py.)"""
-    opts = ("trainer.eval_every=150", "trainer.checkpoint_ends_episode=true")
+class Killed(Exception):
+    pass
+
+
+def killed_after_checkpoint(monkeypatch, step):
+    """Trainer.save raises once it has written the checkpoint of env step ``step``: the run
+    stops there as a kill right after that checkpoint would stop it."""
+    from airl_torchrl.trainer import Trainer
+
+    save = Trainer.save
+
+    def save_then_die(self, *args, **kwargs):
+        path = save(self, *args, **kwargs)
+        if self.env_steps == step:
+            raise Killed
+        return path
+
+    monkeypatch.setattr(Trainer, "save", save_then_die)
+
+
+@pytest.mark.parametrize("schedule", ["step", "episode"])
+def test_with_checkpoint_ends_episode_a_resumed_run_equals_an_unbroken_one(tmp_path, monkeypatch,
+                                                                           schedule):
+    """Checkpoints mid-episode (every 150 steps, Pendulum's episodes are 200): the run killed
+    after the 450-step checkpoint and resumed evaluates as the unbroken run to the last digit,
+    with either update schedule. (A SIGKILL'd process: tests/test_resume.py.)"""
+    opts = ("trainer.eval_every=150", "trainer.checkpoint_ends_episode=true",
+            f"trainer.schedule={schedule}")
     unbroken = train(tmp_path / "a", *opts, total=750)
-    train(tmp_path / "b", *opts, total=450)
+    with monkeypatch.context() as m:
+        killed_after_checkpoint(m, 450)
+        with pytest.raises(Killed):
+            train(tmp_path / "b", *opts, total=750)
     resumed = train(tmp_path / "b", *opts, total=750, resume=True)
     assert returns(resumed) == returns(unbroken)
     assert (tmp_path / "a" / "eval.csv").read_text() == (tmp_path / "b" / "eval.csv").read_text()
 
 
-def test_without_checkpoint_ends_episode_a_resumed_run_differs_after_the_checkpoint(tmp_path):
-    """What docs/reliability.md says differs: the episode running at the checkpoint is cut at
+def test_without_checkpoint_ends_episode_a_resumed_run_differs_after_the_checkpoint(
+        tmp_path, monkeypatch):
+    """What docs/concepts/reliability.md says differs: the episode running at the checkpoint is cut at
     resume, so the runs part there (and are equal up to it)."""
     unbroken = train(tmp_path / "a", "trainer.eval_every=150", total=600)
-    train(tmp_path / "b", "trainer.eval_every=150", total=300)
+    with monkeypatch.context() as m:
+        killed_after_checkpoint(m, 300)
+        with pytest.raises(Killed):
+            train(tmp_path / "b", "trainer.eval_every=150", total=600)
     resumed = train(tmp_path / "b", "trainer.eval_every=150", total=600, resume=True)
     assert returns(resumed)[:2] == returns(unbroken)[:2]
     assert returns(resumed)[2:] != returns(unbroken)[2:]
+
+
+def test_a_resumed_run_keeps_the_previous_checkpoints_buffer(tmp_path):
+    """After a resume, .prev is still a fallback as a whole: a last-good checkpoint written
+    before the next save deletes no buffer a checkpoint file refers to."""
+    run = tmp_path / "run"
+    train(run)
+    t = trainer(run, total=400)
+    assert t.resume()
+    t.save(LAST_GOOD)  # as after a divergence, before any other save
+    t.close()
+    for name in ("checkpoint.pt", "checkpoint.pt.prev", LAST_GOOD):
+        assert (run / load_checkpoint(run / name)["buffer_dir"]).is_dir(), name
+
+
+def test_a_file_added_to_a_buffer_folder_is_refused(tmp_path):
+    run = tmp_path / "run"
+    train(run)
+    buf = run / load_checkpoint(run / "checkpoint.pt")["buffer_dir"]
+    (buf / "data" / "extra.memmap").write_bytes(b"0" * 64)
+    with pytest.warns(UserWarning, match=r"damaged: \['data/extra.memmap'\]"):
+        assert trainer(run, total=400).resume()
+
+
+def test_a_refused_resume_leaves_config_json_as_it_was(tmp_path):
+    run = tmp_path / "run"
+    train(run, total=200)
+    before = (run / "config.json").read_text()
+    with pytest.raises(ValueError, match="agent.lr"):
+        trainer(run, "agent.lr=0.1", total=400).resume()
+    assert (run / "config.json").read_text() == before
+    train(run, total=300, resume=True)  # an accepted change is recorded
+    assert json.loads((run / "config.json").read_text())["trainer"]["total_steps"] == 300
+
+
+def test_a_run_of_an_older_version_is_not_resumed_and_says_why(tmp_path):
+    from airl_torchrl.run_dir import prepare_run_dir
+
+    (tmp_path / "run" / "seed_0").mkdir(parents=True)  # no manifest
+    with pytest.raises(ValueError, match="a run of an older version"):
+        prepare_run_dir(tmp_path / "run", overwrite=False, resume=True)
 
 
 def _ted(width: int, n: int = 4):
@@ -311,3 +382,20 @@ def test_narrower_demonstrations_blame_absorbing_states_only_where_the_env_has_t
     with pytest.raises(DemonstrationError, match="the learner uses absorbing states"):
         from_ted(_ted(3), "Pendulum-v1").check_env(
             make_env("Pendulum-v1", transforms=[AbsorbingState()]))
+
+
+def test_a_transforms_generator_is_saved_and_restored_with_the_env():
+    """DemoStartStates' own generator (the imitation recipes seed one) is part of the env's
+    generator state: restored, the env starts the same episodes again."""
+    from airl_torchrl.envs import make_env, set_env_rng_state
+    from airl_torchrl.transforms import DemoStartStates
+
+    states = torch.tensor([[0.1, 0.2, 0.3], [0.3, 0.2, 0.1], [0.2, 0.2, 0.2]])
+    env = make_env("PointMazeLeft-v0", seed=0, transforms=[
+        DemoStartStates(states, prob=0.5, generator=torch.Generator().manual_seed(3))])
+    env.reset()
+    saved = env_rng_state(env)
+    assert len(saved["transforms"]) == 1
+    first = [env.reset()["observation"] for _ in range(6)]
+    set_env_rng_state(env, saved)
+    assert all(torch.equal(a, env.reset()["observation"]) for a in first)

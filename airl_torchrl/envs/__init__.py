@@ -129,20 +129,41 @@ def _gym_env(env: EnvBase):
     return base.env.unwrapped if isinstance(base, GymEnv) else None
 
 
+def _transform_generators(env: EnvBase) -> list[torch.Generator]:
+    """The torch generators of a one-env env's transforms (``DemoStartStates``,
+    ``RandomStartStates``: their ``generator``), outermost env first, in transform order."""
+    found = []
+    while isinstance(env, TransformedEnv):
+        transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
+        for t in transforms:
+            generator = getattr(t, "generator", None)
+            if isinstance(generator, torch.Generator):
+                found.append(generator)
+        env = env.base_env
+    return found
+
+
 def env_rng_state(env: EnvBase) -> dict | None:
-    """The state of the generator a one-env gymnasium env draws its start states from (numpy's
-    ``np_random``), for a checkpoint; None for a batched env (its workers' generators are
-    theirs) or an env that is not gymnasium's."""
+    """The state of every generator a one-env gymnasium env draws from: the gymnasium env's
+    ``np_random`` (its start states) and its transforms' torch generators, for a checkpoint;
+    None for a batched env (its workers' generators are theirs) or an env that is not
+    gymnasium's."""
     gym_env = _gym_env(env)
-    return None if gym_env is None else gym_env.np_random.bit_generator.state
+    if gym_env is None:
+        return None
+    return {"np_random": gym_env.np_random.bit_generator.state,
+            "transforms": [g.get_state() for g in _transform_generators(env)]}
 
 
 def set_env_rng_state(env: EnvBase, state: dict) -> None:
-    """Put back :func:`env_rng_state`'s generator state."""
+    """Put back :func:`env_rng_state`'s generator states (an env of the same transforms)."""
     gym_env = _gym_env(env)
-    if gym_env is None:
-        raise ValueError(f"{type(env).__name__} has no gymnasium generator to restore")
-    gym_env.np_random.bit_generator.state = state
+    generators = _transform_generators(env)
+    if gym_env is None or len(generators) != len(state["transforms"]):
+        raise ValueError(f"{type(env).__name__} does not have the generators of this state")
+    gym_env.np_random.bit_generator.state = state["np_random"]
+    for generator, saved in zip(generators, state["transforms"]):
+        generator.set_state(saved)
 
 
 def env_shapes(env: EnvBase) -> dict:
