@@ -92,7 +92,7 @@ class AgentConfig:
     doubly_robust: str | None = None
     dr_hidden: tuple[int, ...] = (400, 400, 300)
     dr_v_hat_target: str = "q_hat"  # "q_hat": V_hat(s) <- Q_hat'(s, pi'(s)); "td": the thesis'
-    # speed (docs/performance.md): torch.compile the loss' forward + backward (the first
+    # speed (docs/concepts/performance.md): torch.compile the loss' forward + backward (the first
     # updates compile, ~20-60 s on a CPU); fused Adam kernels
     compile: bool = False
     fused_optimizer: bool = True

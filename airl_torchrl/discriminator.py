@@ -37,7 +37,7 @@ class DiscriminatorConfig:
     # optimises a fixed r_psi, e.g. while its entropy target is annealed (docs/results_ch3.md)
     max_updates: int | None = None
     # torch.compile D's loss forward + backward and the generator's relabeling
-    # (docs/performance.md)
+    # (docs/concepts/performance.md)
     compile: bool = False
 
     def __post_init__(self):

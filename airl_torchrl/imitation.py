@@ -20,7 +20,8 @@ from tensordict import unravel_key
 from airl_torchrl.agents import AgentConfig, save_policy, set_fused
 from airl_torchrl.artifacts import demos_path
 from airl_torchrl.configs import Demos, ImitationRunConfig, as_dict, parse_config
-from airl_torchrl.data import Demonstrations, load_demonstrations, make_replay_buffer
+from airl_torchrl.data import (Demonstrations, load_demonstrations, make_replay_buffer,
+                               subsampled_view)
 from airl_torchrl.discriminator import DiscriminatorConfig, DiscriminatorUpdate
 from airl_torchrl.envs import make_env
 from airl_torchrl.io import load_checkpoint, save_checkpoint
@@ -33,8 +34,9 @@ from airl_torchrl.transforms.absorbing import absorbing_indicator
 
 
 def load_expert_data(demos: Demos, env_id: str, absorbing: bool) -> Demonstrations:
-    """Load the demonstrations (shipped ones by default), keep ``n_trajectories`` and wrap them
-    with absorbing states when the learner uses them."""
+    """Load the demonstrations (shipped ones by default), keep ``n_trajectories``, subsample them
+    as DAC does (``demos.subsample``) and wrap them with absorbing states when the learner uses
+    them."""
     path = demos.path or demos_path(env_id)
     loaded = load_demonstrations(path, env=make_env(env_id))
     if loaded.metadata.get("env_id") not in (None, env_id):
@@ -48,6 +50,10 @@ def load_expert_data(demos: Demos, env_id: str, absorbing: bool) -> Demonstratio
             raise ValueError(f"demos.n_trajectories must be in [1, {available}], got {n}")
         data = data[data["episode"] < n]
     meta = dict(loaded.metadata)
+    if demos.subsample > 1:  # DAC's view: its absorbing weights are 1/(the overall subsampling)
+        data = subsampled_view(data, demos.subsample)
+        meta["subsample"] = int(meta.get("subsample", 1)) * demos.subsample
+        meta["num_transitions"] = int(data.shape[0])
     if absorbing:
         data = wrap_absorbing_demonstrations(data, subsample=int(meta.get("subsample", 1)))
         meta["absorbing"] = True

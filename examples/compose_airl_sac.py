@@ -9,7 +9,7 @@ own (no airl_torchrl Trainer).
 After warm-up, each env step makes one discriminator step on an expert and a policy batch,
 then one SAC step on a policy batch relabeled with the current r_psi(s) (DAC's per-step
 schedule; with N envs, a collector batch of N transitions is followed by N of each).
-Walk-through: docs/composition.md.
+Walk-through: docs/concepts/composition.md.
 """
 import argparse
 import functools

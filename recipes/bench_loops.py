@@ -1,4 +1,4 @@
-"""Env steps per second of the training loops against Stable-Baselines3's SAC (docs/performance.md).
+"""Env steps per second of the training loops against Stable-Baselines3's SAC (docs/concepts/performance.md).
 
     pip install -e ".[bench]"
     python recipes/bench_loops.py --env Hopper-v5 --steps 500 --repeats 5 --threads 2 --interleave

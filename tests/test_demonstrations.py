@@ -183,3 +183,35 @@ def test_resaving_with_loaded_metadata_keeps_computed_fields(maze_demos, tmp_pat
     save_demonstrations(tmp_path / "b", demos.data[:10], demos.metadata)
     again = load_demonstrations(tmp_path / "b")
     assert again.num_transitions == 10 and again.metadata["num_transitions"] == 10
+
+
+def test_dacs_view_subsamples_each_trajectory_and_keeps_the_terminal_one():
+    """``demos.subsample=k``: every k-th transition of each trajectory from an offset in
+    [0, k), the terminal one always; the absorbing weights become 1/k."""
+    from tensordict import TensorDict
+
+    from airl_torchrl.configs import Demos
+    from airl_torchrl.data import subsampled_view
+    from airl_torchrl.imitation import load_expert_data
+
+    def traj(e, T, terminal):
+        term = torch.zeros(T, 1, dtype=torch.bool)
+        term[-1] = terminal
+        return TensorDict({"observation": torch.zeros(T, 3), "episode": torch.full((T,), e),
+                           "step": torch.arange(T), "next": {"terminated": term}}, [T])
+
+    data = torch.cat([traj(0, 50, True), traj(1, 47, False)], 0)
+    view = subsampled_view(data, 20, seed=0)
+    for e, T, terminal in ((0, 50, True), (1, 47, False)):
+        steps = view["step"][view["episode"] == e].tolist()
+        regular = steps[:-1] if terminal and steps[-1] == T - 1 else steps
+        assert 0 <= regular[0] < 20 and all(b - a == 20 for a, b in zip(regular, regular[1:]))
+        assert (steps[-1] == T - 1) == terminal or steps[-1] + 20 >= T
+    assert subsampled_view(data, 1, seed=0) is data
+
+    demos = load_expert_data(Demos(n_trajectories=4, subsample=20), "PointMazeLeft-v0", True)
+    assert demos.metadata["subsample"] == 20
+    # 4 trajectories of 100 steps that end at the time limit (no terminal, so no absorbing
+    # transition): 5 transitions each
+    assert int((demos.data["episode"] < 4).sum()) == demos.data.shape[0]
+    assert demos.data.shape[0] == 4 * 5

@@ -2,6 +2,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -20,8 +22,14 @@ def test_readme_quickstart_has_two_commands_and_ci_runs_the_test_one():
     assert tests in ci  # exactly as README gives it
 
 
+def user_docs() -> list[Path]:
+    """README.md and the docs tree's pages (docs/lab holds raw files, not pages)."""
+    return [ROOT / "README.md", *sorted(p for p in (ROOT / "docs").rglob("*.md")
+                                        if "lab" not in p.relative_to(ROOT / "docs").parts)]
+
+
 def test_recipes_named_in_docs_exist():
-    for doc in [ROOT / "README.md", *(ROOT / "docs").glob("*.md")]:
+    for doc in user_docs():
         for script in re.findall(r"recipes/([a-z0-9_]+\.py)", doc.read_text()):
             assert (ROOT / "recipes" / script).is_file(), (doc.name, script)
 
@@ -29,8 +37,8 @@ def test_recipes_named_in_docs_exist():
 # ------------------------------------------------------------- documented recipe commands compose
 def documented_commands():
     """(doc, command) for every recipe / ``airl-torchrl imitate|transfer|experts`` command in
-    the ```bash blocks of README.md and docs/*.md."""
-    for doc in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+    the ```bash blocks of README.md and the docs tree."""
+    for doc in user_docs():
         for block in re.findall(r"```bash\n(.*?)```", doc.read_text(), re.S):
             for line in block.replace("\\\n", " ").splitlines():
                 line = line.strip()
@@ -84,7 +92,7 @@ def test_documented_recipe_commands_compose_into_valid_configs():
 
 
 def test_composition_walkthrough_quotes_the_example_as_it_is():
-    doc = (ROOT / "docs" / "composition.md").read_text()
+    doc = (ROOT / "docs" / "concepts" / "composition.md").read_text()
     example = (ROOT / "examples" / "compose_airl_sac.py").read_text()
     excerpts = re.findall(r"```python\n(.*?)```", doc, re.S)
     assert len(excerpts) >= 5
@@ -159,3 +167,27 @@ def test_api_page_examples_run():
     assert len(blocks) >= 12
     for i, block in enumerate(blocks):
         exec(compile(block, f"docs/api.md example {i + 1}", "exec"), {})
+
+
+@pytest.mark.parametrize("page", ["index.md", "getting-started.md"])
+def test_the_landing_pages_python_examples_run(page):
+    import torch
+
+    torch.set_num_threads(1)
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / page).read_text(), re.S)
+    assert blocks
+    for i, block in enumerate(blocks):
+        exec(compile(block, f"docs/{page} example {i + 1}", "exec"), {})
+
+
+def test_the_docs_site_builds_strictly(tmp_path):
+    """mkdocs with mkdocstrings (the API pages from the docstrings): a broken link, a missing
+    page, a page left out of the nav or a reference to a name that does not exist fails."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir",
+                          str(tmp_path / "site")], cwd=ROOT, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-4000:]
+    assert (tmp_path / "site" / "reference" / "objectives" / "index.html").is_file()

@@ -1,4 +1,4 @@
-"""Every speed lever of docs/performance.md (fused Adam, torch.compile, FastSACLoss) gives the
+"""Every speed lever of docs/concepts/performance.md (fused Adam, torch.compile, FastSACLoss) gives the
 plain path's numbers on fixed batches. No timing here: timing is the benchmark's job."""
 import pytest
 import torch

@@ -113,12 +113,17 @@ class ExpertsRunConfig(RunConfig):
 class Demos:
     path: str | None = None  # default: the shipped demonstrations of env.id
     n_trajectories: int | None = None  # default: all
-    # share of training episodes started from a demonstration state (docs/chapter3.md)
+    # DAC's view of whole-trajectory demonstrations: every k-th transition of each kept
+    # trajectory, from a random offset, the terminal one always (n_trajectories=4 subsample=20)
+    subsample: int = 1
+    # share of training episodes started from a demonstration state (docs/concepts/imitation.md)
     start_prob: float = 0.0
 
     def __post_init__(self):
         if not 0.0 <= self.start_prob <= 1.0:
             raise ValueError(f"start_prob must be in [0, 1], got {self.start_prob}")
+        if self.subsample < 1:
+            raise ValueError(f"subsample must be >= 1, got {self.subsample}")
         if self.n_trajectories is not None and self.n_trajectories < 1:
             raise ValueError(f"n_trajectories must be null or >= 1, got {self.n_trajectories}")
 

@@ -2,7 +2,7 @@
 # temperature (fixed 0.2: agent.learn_alpha=false), 10 seeds x 1e6 steps, 50 trajectories from
 # the 5 best. Every default is airl_torchrl.configs.ExpertsRunConfig's (--cfg job prints them
 # all); this file sets what the recipe changes. The shipped experts used shorter budgets on a
-# 2-core CPU (docs/experts.md has their commands).
+# 2-core CPU (docs/results/chapter3.md has their commands).
 defaults:
   - experts_schema
   - override hydra/launcher: local   # multirun (-m): local parallel processes; or slurm, basic

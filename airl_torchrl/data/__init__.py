@@ -8,6 +8,8 @@ from airl_torchrl.data.demonstrations import (  # noqa: F401
     from_ted,
     load_demonstrations,
     save_demonstrations,
+    subsample_trajectory,
+    subsampled_view,
     validate_ted,
 )
 from airl_torchrl.data.replay import make_replay_buffer  # noqa: F401

@@ -244,14 +244,35 @@ def collect_demonstrations(env: EnvBase, policies: Sequence[Callable], n_traject
             T = traj.shape[0]
             traj.set("episode", torch.full((T,), i, dtype=torch.int64))
             traj.set("step", torch.arange(T))
-            if subsample > 1:
-                offset = int(torch.randint(subsample, (1,), generator=generator))
-                keep_idx = torch.arange(offset, max(offset, T), subsample)
-                if bool(traj["next", "terminated"][-1]) and (len(keep_idx) == 0
-                                                             or keep_idx[-1] != T - 1):
-                    # DAC never drops the terminal (-> absorbing) transition; it is weighted
-                    # by 1/subsample instead (see wrap_absorbing_demonstrations)
-                    keep_idx = torch.cat([keep_idx, torch.tensor([T - 1])])
-                traj = traj[keep_idx]
-            chunks.append(traj)
+            chunks.append(subsample_trajectory(traj, subsample, generator))
     return torch.cat(chunks, 0), returns
+
+
+def subsample_trajectory(traj: TensorDictBase, k: int,
+                         generator: torch.Generator | None = None) -> TensorDictBase:
+    """DAC's subsampling of one trajectory (in time order): every ``k``-th transition from a
+    random offset in {0, ..., k-1}, and always the terminal one (DAC never drops the transition
+    into the absorbing state; it is weighted by 1/k instead, see
+    ``wrap_absorbing_demonstrations``)."""
+    if k == 1:
+        return traj
+    T = traj.shape[0]
+    offset = int(torch.randint(k, (1,), generator=generator))
+    keep_idx = torch.arange(offset, max(offset, T), k)
+    if bool(traj["next", "terminated"][-1]) and (len(keep_idx) == 0 or keep_idx[-1] != T - 1):
+        keep_idx = torch.cat([keep_idx, torch.tensor([T - 1])])
+    return traj[keep_idx]
+
+
+def subsampled_view(data: TensorDictBase, k: int, seed: int = 0) -> TensorDictBase:
+    """Whole-trajectory demonstrations (an ``episode`` entry) subsampled as DAC's are (each
+    trajectory by :func:`subsample_trajectory`, offsets drawn from ``seed``), e.g. the first 4
+    trajectories of a 50-trajectory set every 20 steps."""
+    if k < 1:
+        raise ValueError(f"subsample must be >= 1, got {k}")
+    if k == 1:
+        return data
+    generator = torch.Generator().manual_seed(seed)
+    episodes = data["episode"]
+    return torch.cat([subsample_trajectory(data[episodes == e], k, generator)
+                      for e in torch.unique(episodes, sorted=True)], 0)

@@ -5,7 +5,7 @@
 
 log pi is the current generator's tanh-squashed Gaussian log-density, tanh correction included
 (TorchRL's ``TanhNormal.log_prob``, or ``policy_log_prob``: e.g. ``FastSACLoss.log_prob``, the
-same density in closed form, cheaper; docs/performance.md); actions are clamped slightly inside the
+same density in closed form, cheaper; docs/concepts/performance.md); actions are clamped slightly inside the
 bounds first, since expert actions on the bound have log pi = +inf under a tanh policy.
 
 Generator reward (section 3.2.3), chosen by ``generator_reward``:
