@@ -2,6 +2,7 @@
 steps, one line per method (the thesis' kind of figure)."""
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -80,25 +81,35 @@ def steps_to_reach(path: str | os.PathLike, threshold: float, column: str = "ret
     return next((int(row["step"]) for row in read_eval_csv(path) if row[column] >= threshold), None)
 
 
+def last_share_mean(rows: Sequence[Mapping], column: str = "return", share: float = 0.2) -> float:
+    """The mean of ``column`` over the last ``share`` of a run's evaluations (at least one)."""
+    n = max(1, math.ceil(share * len(rows)))
+    return float(np.mean([r[column] for r in rows[-n:]]))
+
+
 def final_table(methods: Mapping[str, Sequence[str | os.PathLike]], column: str = "return",
                 reach: float | None = None) -> str:
     """A Markdown table: per method (``env/method`` labels keep the env), seeds, env steps,
-    final ``column`` mean +- std across seeds, and the curve's spread across seeds (the std
-    across seeds at each common evaluation step, averaged over the steps). With ``reach``: per
-    seed, the first evaluation step at which ``column`` >= ``reach`` ("never" if none)."""
+    final ``column`` mean +- std across seeds, the mean of each seed's last 20% of evaluations
+    (at least one) mean +- std across seeds (a level held, not touched once), and the curve's
+    spread across seeds (the std across seeds at each common evaluation step, averaged over
+    the steps). With ``reach``: per seed, the first evaluation step at which ``column`` >=
+    ``reach`` ("never" if none): beside the two above, not instead of them."""
     head = (f"| method | seeds | env steps | final {column} (mean +- std) | "
-            f"std across seeds, mean over the curve |")
-    rule = "| --- | --- | --- | --- | --- |"
+            f"last 20% of evaluations (mean +- std) | std across seeds, mean over the curve |")
+    rule = "| --- | --- | --- | --- | --- | --- |"
     if reach is not None:
         head, rule = head + f" env steps to {column} >= {reach:g} (per seed) |", rule + " --- |"
     rows = [head, rule]
     for label, paths in methods.items():
         runs = [read_eval_csv(p) for p in paths]
         finals = np.array([r[-1][column] for r in runs])
+        lasts = np.array([last_share_mean(r, column) for r in runs])
         steps = sorted({int(r[-1]["step"]) for r in runs})
         _, _, curve_std = curve_stats(paths, column)
         row = (f"| {label} | {len(runs)} | {', '.join(map(str, steps))} | "
-               f"{finals.mean():.2f} +- {finals.std():.2f} | {curve_std.mean():.2f} |")
+               f"{finals.mean():.2f} +- {finals.std():.2f} | "
+               f"{lasts.mean():.2f} +- {lasts.std():.2f} | {curve_std.mean():.2f} |")
         if reach is not None:
             hits = [steps_to_reach(p, reach, column) for p in paths]
             row += " " + ", ".join("never" if h is None else str(h) for h in hits) + " |"

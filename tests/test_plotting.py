@@ -46,7 +46,8 @@ def test_plot_cli_writes_png_and_markdown_table(tmp_path, capsys):
                  "--hline", "expert=3"]) == 0
     assert out.is_file()
     table = out.with_suffix(".md").read_text()
-    assert "| mine | 2 | 200 | 3.00 +- 1.00 | 0.50 |" in table  # stds 0 and 1 over the curve
+    # final 2 and 4; the last 20% of 2 evaluations is the last one; stds 0 and 1 over the curve
+    assert "| mine | 2 | 200 | 3.00 +- 1.00 | 3.00 +- 1.00 | 0.50 |" in table
     with pytest.raises(ValueError, match="matched none"):
         main(["plot", "--runs", f"x={tmp_path}/nothing/*.csv", "--out", str(out)])
     with pytest.raises(ValueError, match="has no column 'nosuch'; it has: step, return"):
@@ -77,7 +78,7 @@ def test_plot_cli_draws_one_panel_per_env(tmp_path, monkeypatch):
     assert list(drawn["panels"]) == ["A-v0", "B-v0"]
     assert list(drawn["panels"]["B-v0"]) == ["td3", "dr"]
     assert drawn["hlines"] == {"A-v0": {"expert": 5.0}}
-    assert "| B-v0/dr | 1 | 200 | 2.00 +- 0.00 | 0.00 |" in out.with_suffix(".md").read_text()
+    assert "| B-v0/dr | 1 | 200 | 2.00 +- 0.00 | 2.00 +- 0.00 | 0.00 |" in out.with_suffix(".md").read_text()
 
 
 def test_ch4_report_table_on_synthetic_runs(tmp_path):
@@ -139,3 +140,14 @@ def test_plot_table_gives_steps_to_reach_a_return_per_seed(tmp_path):
     table = out.with_suffix(".md").read_text()
     assert "env steps to return >= 3 (per seed) |" in table
     assert table.splitlines()[-1].endswith(" 300, 100, never |"), table
+
+
+def test_the_table_gives_the_mean_of_the_last_fifth_of_the_evaluations(tmp_path):
+    """A run that touched a level once and fell is not reported at that level: the last 20%
+    (2 of 10 evaluations here) is averaged beside the final value."""
+    from airl_torchrl.plotting import final_table
+
+    a = fake_run(tmp_path / "a", [0, 0, 0, 0, 0, 0, 0, 0, 10.0, 2.0])
+    b = fake_run(tmp_path / "b", [0, 0, 0, 0, 0, 0, 0, 0, 4.0, 4.0])
+    row = final_table({"m": [a, b]}).splitlines()[-1]
+    assert row.startswith("| m | 2 | 1000 | 3.00 +- 1.00 | 5.00 +- 1.00 |"), row
