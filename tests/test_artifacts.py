@@ -9,7 +9,7 @@ from airl_torchrl.artifacts import ROOT, demos_path, expert_path, list_artifacts
 from airl_torchrl.data import load_demonstrations
 from airl_torchrl.evaluation import evaluate
 
-REQUIRED = ["PointMazeLeft-v0", "PointMazeRight-v0", "Hopper-v5", "HalfCheetah-v5"]
+REQUIRED = ["PointMazeLeft-v0", "PointMazeRight-v0", "Hopper-v5", "HalfCheetah-v5", "Walker2d-v5"]
 SHIPPED = sorted(p.stem for p in (ROOT / "experts").glob("*.pt"))
 
 
@@ -44,4 +44,4 @@ def test_shipped_demonstrations_have_provenance(env_id):
 
 def test_missing_artifact_lists_what_is_shipped():
     with pytest.raises(FileNotFoundError, match="PointMazeLeft-v0"):
-        expert_path("Walker2d-v5")
+        expert_path("Pendulum-v1")  # an env no expert is shipped for
