@@ -202,12 +202,13 @@ class Trainer:
     def _updates_due(self, data: TensorDictBase, ended: torch.Tensor | None = None) -> int:
         """Updates owed for the transitions ``data`` (one row each): one per transition
         (``utd_ratio`` each) with the step schedule; with the episode schedule, one per env step
-        of each episode that ends at a row of ``ended`` (default: the done rows)."""
+        of each episode that ends at a row of ``ended`` (default: the done rows; given by the
+        episode schedule's cut at a checkpoint only)."""
         cfg = self.cfg
         ready = (self.env_steps >= cfg.warmup_steps
                  and len(self.replay_buffer) >= cfg.batch_size)
         if cfg.schedule == "step":
-            n = data.numel() if ended is None else 0
+            n = data.numel()
         else:
             ended = data["next", "done"].reshape(-1) if ended is None else ended
             if not ended.any():
@@ -240,6 +241,8 @@ class Trainer:
         """``trainer.checkpoint_ends_episode``: end the running episodes as a resume would (the
         episode schedule runs their updates, as at a time limit); the envs are reset after the
         checkpoint."""
+        if self.cfg.schedule != "episode":  # the step schedule owes nothing at an episode's end
+            return
         last = batch[..., -1].reshape(-1)  # each env's last frame
         self._update(self._updates_due(last, ended=~last["next", "done"].reshape(-1)), collector)
 

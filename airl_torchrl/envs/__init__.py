@@ -176,5 +176,6 @@ def env_shapes(env: EnvBase) -> dict:
     }
 
 
-__all__ = ["make_env", "env_shapes", "env_rng_state", "set_env_rng_state", "register_airl_envs", "check_env_id", "KNOWN_ENVS", "BATCHED",
+__all__ = ["make_env", "env_shapes", "env_rng_state", "set_env_rng_state",
+           "register_airl_envs", "check_env_id", "KNOWN_ENVS", "BATCHED",
            "UnknownEnvError", "MUJOCO_TASKS", "AIRL_TASKS", "QUICK_TASKS"]
