@@ -1,6 +1,7 @@
 """Resume after a crash, with real processes: SIGKILL after the first checkpoints, a corrupt
 newest checkpoint, resume, and a complete evaluation log."""
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -115,7 +116,9 @@ def test_a_resumed_run_continues_the_same_wandb_run(tmp_path, monkeypatch):
     assert main(["experts", "trainer.total_steps=300", "resume=true", *tiny]) == 0
     assert (run / "seed_0" / "wandb_id").read_text().strip() == run_id
     runs = sorted(p.name for p in (run / "seed_0" / "wandb").glob("offline-run-*"))
-    assert len(runs) == 2 and all(name.endswith(f"-{run_id}") for name in runs)
+    # two runs in the same second get wandb's "-1" suffix on the second folder
+    same_id = re.compile(rf"offline-run-\d{{8}}_\d{{6}}-{run_id}(-\d+)?")
+    assert len(runs) == 2 and all(same_id.fullmatch(name) for name in runs), runs
     assert [r["step"] for r in read_eval_csv(run / "seed_0" / "eval.csv")] == [100, 200, 300]
 
 
