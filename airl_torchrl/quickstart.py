@@ -12,6 +12,39 @@ from pathlib import Path
 
 SMOKE = {"warmup_steps": 200, "total_steps": 400, "eval_every": 200, "eval_episodes": 2,
          "log_every": 200}
+# settings that change how a run is recorded, where or how fast it runs, not what it computes
+# (FastSACLoss and fused Adam compute SACLoss' and Adam's numbers), and the two tasks
+NOT_SETTINGS = ("seeds", "threads", "run_dir", "overwrite", "resume", "smoke", "logger.",
+                "trainer.progress", "trainer.eval_", "trainer.log_every", "trainer.checkpoint_",
+                "trainer.save_buffer", "agent.compile", "agent.fused_optimizer", "agent.sac_loss",
+                "discriminator.compile", "env.device", "env.batched", "env.id", "transfer.env_id")
+BUDGETS = ("trainer.total_steps", "trainer.warmup_steps", "transfer.trainer.total_steps",
+           "transfer.trainer.warmup_steps")
+
+
+def options_not_in_the_thesis(cfg) -> list[str]:
+    """``key=value (thesis: value)`` for each setting of the TransferRunConfig ``cfg`` that
+    differs from the library's defaults, which are the thesis' settings (with the corrections
+    docs/concepts/imitation.md lists); budgets and bookkeeping aside."""
+    from airl_torchrl.configs import TransferRunConfig, as_dict, flat
+
+    def settings(c):  # an empty override section ({}) is no setting
+        return {k: v for k, v in flat(as_dict(c)).items() if v != {}}
+
+    thesis, ours = settings(TransferRunConfig()), settings(cfg)
+    for stage in ("agent", "trainer"):  # the transfer stage's overrides: thesis = chapter 3's
+        for k in ours:
+            if k.startswith(f"transfer.{stage}."):
+                thesis.setdefault(k, thesis.get(k.replace("transfer.", "", 1)))
+    return [f"{k}={ours.get(k)} (thesis: {thesis.get(k)})" for k in sorted(set(ours) | set(thesis))
+            if ours.get(k) != thesis.get(k) and k not in BUDGETS and not k.startswith(NOT_SETTINGS)]
+
+
+def budget_line(cfg) -> str:
+    stage = cfg.stage().trainer
+    return (f"Budget: imitation {cfg.trainer.total_steps:,} env steps ({cfg.trainer.warmup_steps:,}"
+            f" random), transfer {stage.total_steps:,} ({stage.warmup_steps:,} random); the thesis"
+            f" ran 10^6 imitation steps and 2x10^6 transfer steps (printed \"20^6\").")
 
 
 def results_table(summary: dict) -> str:
@@ -78,7 +111,11 @@ def run_quickstart(cfg) -> dict:
         if summary.get("expert_return_target") is not None else None,
         ylabel="true return")
     wall = time.perf_counter() - t0
-    report = f"{table}\n\nTotal wall time: {wall:.0f} s. Plot: {plot}\n"
+    options = options_not_in_the_thesis(cfg)
+    settings = (f"{budget_line(cfg)}\nOptions the thesis did not have: "
+                + ("; ".join(options) if options else "none") + ".")
+    report = f"{table}\n\n{settings}\n\nTotal wall time: {wall:.0f} s. Plot: {plot}\n"
     own(run_dir / "results.md").write_text(report)
     print("\n" + report)
-    return {**summary, "table": table, "plot": str(plot), "wall_seconds": wall}
+    return {**summary, "table": table, "plot": str(plot), "wall_seconds": wall,
+            "options_not_in_the_thesis": options}

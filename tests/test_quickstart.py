@@ -20,6 +20,8 @@ def test_quickstart_smoke_writes_its_table_and_plot(tmp_path):
                 "SAC on the transferred reward | PointMazeRight-v0"):
         assert row in report and row in out.stdout
     assert "| 400 |" in report  # the smoke budget reached both stages' env steps
+    assert "Budget: imitation 400 env steps (200 random), transfer 400 (200 random)" in report
+    assert "Options the thesis did not have:" in out.stdout
     png = run / "quickstart.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for stage in ("imitation", "transfer"):  # a progress bar per stage
@@ -37,3 +39,27 @@ def test_quickstart_refuses_a_given_reward(tmp_path):
     with pytest.raises(ValueError, match="learns its own reward"):
         run_quickstart(cfg)
     assert not any(tmp_path.iterdir())  # refused before any run folder content
+
+
+def test_the_report_names_each_option_the_thesis_did_not_have():
+    """Settings that differ from the library's defaults (the thesis' settings) are named with
+    both values; budgets, bookkeeping and speed-only settings are not options; a transfer-stage
+    override is compared with the chapter-3 setting it replaces."""
+    import dataclasses
+
+    from airl_torchrl.cli import compose
+    from airl_torchrl.configs import QuickstartRunConfig, TransferRunConfig, parse_config
+    from airl_torchrl.experiment import job_config
+    from airl_torchrl.quickstart import options_not_in_the_thesis
+
+    def options(*overrides):
+        cfg = parse_config(QuickstartRunConfig, job_config(compose("quickstart", list(overrides))))
+        fields = {f.name for f in dataclasses.fields(TransferRunConfig)}
+        return options_not_in_the_thesis(TransferRunConfig(**{k: getattr(cfg, k) for k in fields}))
+
+    assert options("trainer.total_steps=999", "threads=1", "agent.fused_optimizer=false",
+                   "trainer.eval_every=100", "logger.wandb=false") == []
+    assert options("discriminator.policy_window=5000", "+transfer.agent.lr=3e-4",
+                   "demos.start_prob=0.5") == [
+        "demos.start_prob=0.5 (thesis: 0.0)", "discriminator.policy_window=5000 (thesis: None)",
+        "transfer.agent.lr=0.0003 (thesis: 0.001)"]
