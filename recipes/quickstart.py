@@ -1,7 +1,7 @@
 """The README's main job: off-policy AIRL on PointMazeLeft-v0 -> learned reward -> SAC on
 PointMazeRight-v0 with it; prints a results table and writes a plot (docs/quickstart.md).
 
-    python recipes/quickstart.py               # about 6-7 minutes on 2 CPU cores
+    python recipes/quickstart.py               # about 8 minutes on 2 CPU cores
     python recipes/quickstart.py smoke=true    # a few hundred steps: checks the pipeline
 """
 from airl_torchrl.cli import hydra_main

@@ -1,20 +1,21 @@
 # The README's main job: off-policy AIRL on PointMazeLeft-v0 from the shipped demonstrations,
 # then the learned reward transferred to PointMazeRight-v0 and SAC retrained with it; a table
-# and a plot at the end. Budgets sized for <= 15 minutes on 2 CPU cores, setup included
-# (docs/quickstart.md has the measured figures). smoke=true: a few hundred steps (CI).
+# and a plot at the end. Budgets sized for <= 10 minutes on 2 CPU cores, setup included
+# (docs/quickstart.md has the measured figures and the seeds that reach the right maze's
+# expert at them). smoke=true: a few hundred steps (CI).
 defaults:
   - quickstart_schema
   - override hydra/launcher: local   # multirun (-m): local parallel processes; or slurm, basic
   - _self_
 threads: 2          # torch intra-op threads: both cores of a 2-core machine
 trainer:
-  total_steps: 15000
+  total_steps: 30000
   warmup_steps: 3000
   eval_every: 2500
   save_buffer: false
 transfer:
   trainer:
-    total_steps: 15000
+    total_steps: 30000
     warmup_steps: 3000
 logger:
   group: quickstart
