@@ -45,17 +45,14 @@ def test_the_report_names_each_option_the_thesis_did_not_have():
     """Settings that differ from the library's defaults (the thesis' settings) are named with
     both values; budgets, bookkeeping and speed-only settings are not options; a transfer-stage
     override is compared with the chapter-3 setting it replaces."""
-    import dataclasses
-
     from airl_torchrl.cli import compose
-    from airl_torchrl.configs import QuickstartRunConfig, TransferRunConfig, parse_config
+    from airl_torchrl.configs import QuickstartRunConfig, parse_config
     from airl_torchrl.experiment import job_config
     from airl_torchrl.quickstart import options_not_in_the_thesis
 
-    def options(*overrides):
+    def options(*overrides):  # a QuickstartRunConfig is a TransferRunConfig (plus smoke)
         cfg = parse_config(QuickstartRunConfig, job_config(compose("quickstart", list(overrides))))
-        fields = {f.name for f in dataclasses.fields(TransferRunConfig)}
-        return options_not_in_the_thesis(TransferRunConfig(**{k: getattr(cfg, k) for k in fields}))
+        return options_not_in_the_thesis(cfg)
 
     assert options("trainer.total_steps=999", "threads=1", "agent.fused_optimizer=false",
                    "trainer.eval_every=100", "logger.wandb=false") == []
