@@ -26,6 +26,9 @@ class DiscriminatorConfig:
     activation: str = "tanh"
     lr: float = 1e-3
     gp_weight: float = 10.0
+    # the penalty pulls ||grad score|| to gp_center: 1 (DAC's, the thesis') or 0 (zero-centred;
+    # not in the thesis, docs/concepts/imitation.md)
+    gp_center: float = 1.0
     batch_size: int = 256
     # D's policy batch from the last policy_window transitions (None: the whole buffer, as in
     # the thesis). AIRL's logit f - log pi scores buffer actions under the *current* pi; actions
@@ -62,6 +65,9 @@ class DiscriminatorConfig:
             raise ValueError(f"batch_size must be positive, got {self.batch_size}")
         if self.gp_weight < 0:
             raise ValueError(f"gp_weight must be >= 0, got {self.gp_weight}")
+        if self.gp_center not in (0, 1):
+            raise ValueError(f"gp_center must be 1 (one-centred, the thesis') or 0 "
+                             f"(zero-centred), got {self.gp_center}")
         if self.policy_window is not None and (not isinstance(self.policy_window, int)
                                                or self.policy_window < self.batch_size):
             raise ValueError(f"policy_window ({self.policy_window!r}) must be null or an "

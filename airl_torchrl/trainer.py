@@ -47,6 +47,9 @@ ABSORBING_COUNT = AbsorbingState.COUNT_KEY
 RESUMABLE = ("trainer.total_steps", "trainer.eval_every", "trainer.eval_episodes",
              "trainer.checkpoint_every", "trainer.log_every", "trainer.progress",
              "trainer.save_buffer")
+# options added since runs were first recorded: a checkpoint's config without one ran with
+# the value given here, so resuming it with that value is no change
+ADDED_OPTIONS = {"discriminator.gp_center": 1.0}
 
 SCHEDULES = ("step", "episode")
 
@@ -350,6 +353,7 @@ class Trainer:
         current = self.checkpoint_meta.get("config")
         if saved is None or current is None:  # a checkpoint of an older version, or a bare Trainer
             return
+        saved = {**{k: v for k, v in ADDED_OPTIONS.items() if k in current}, **saved}
         changed = [f"{k} {saved.get(k, '(unset)')!r} -> {current.get(k, '(unset)')!r}"
                    for k in sorted(set(saved) | set(current))
                    if k not in RESUMABLE and saved.get(k) != current.get(k)]

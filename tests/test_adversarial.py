@@ -119,12 +119,13 @@ def test_confident_correct_discriminator_has_low_loss_and_swapped_high():
     assert right["accuracy_expert"] == 1 and right["accuracy_policy"] == 1
 
 
+@pytest.mark.parametrize("center", [1.0, 0.0])
 @pytest.mark.parametrize("which", ["airl", "dac"])
-def test_gradient_penalty_against_hand_computation(which, actor):
+def test_gradient_penalty_against_hand_computation(which, center, actor):
     # with linear scores the gradient w.r.t. the interpolated input is constant
     if which == "airl":
         d = linear_airl("state_action")
-        loss = AIRLLoss(d, actor, gp_weight=10.0)
+        loss = AIRLLoss(d, actor, gp_weight=10.0, gp_center=center)
         grad_s = torch.tensor([1.0, 2.0, -1.0]) - torch.tensor([0.5, -1.0, 0.0])
         grad_a = torch.tensor([0.5, -0.5])
         grad_s2 = GAMMA * torch.tensor([0.5, -1.0, 0.0])
@@ -133,12 +134,13 @@ def test_gradient_penalty_against_hand_computation(which, actor):
         d = DACDiscriminator(3, 2, hidden=())
         with torch.no_grad():
             d.net[0].weight.copy_(torch.tensor([[1.0, -2.0, 0.5, 3.0, 0.0]]))
-        loss = DACLoss(d, gp_weight=10.0)
+        loss = DACLoss(d, gp_weight=10.0, gp_center=center)
         norm = torch.tensor([1.0, -2.0, 0.5, 3.0, 0.0]).norm()
     e = transitions(S, A, S2, [False, False])
     p = transitions(S2, A, S, [False, False])
     out = loss(TensorDict({"expert": e, "policy": p}, []))
-    assert out["loss_gradient_penalty"].item() == pytest.approx(10 * (norm.item() - 1) ** 2, rel=1e-4)
+    expected = 10 * (norm.item() - center) ** 2  # zero-centred: 10 ||grad||^2
+    assert out["loss_gradient_penalty"].item() == pytest.approx(expected, rel=1e-4)
 
 
 def test_gradient_penalty_pulls_gradient_norm_to_one():
@@ -215,6 +217,8 @@ def test_bad_inputs(actor):
         AIRLLoss(linear_airl(), actor, generator_reward="gail")
     with pytest.raises(ValueError, match="gp_weight"):
         DACLoss(DACDiscriminator(3, 2), gp_weight=-1)
+    with pytest.raises(ValueError, match="gp_center"):
+        AIRLLoss(linear_airl(), actor, gp_center=0.5)
     loss = DACLoss(DACDiscriminator(3, 2))
     with pytest.raises(ValueError, match="same size"):
         loss(TensorDict({"expert": transitions(S, A, S2, [False, False]),

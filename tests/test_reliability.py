@@ -103,6 +103,19 @@ def test_resume_refuses_a_changed_setting_naming_it_and_both_values(tmp_path, ov
     assert says in str(err.value)
 
 
+def test_a_checkpoint_recorded_before_an_option_existed_resumes_with_its_old_value():
+    from types import SimpleNamespace
+
+    from airl_torchrl.trainer import ADDED_OPTIONS, Trainer
+    key, old = next(iter(ADDED_OPTIONS.items()))  # discriminator.gp_center: 1.0
+    saved = {"agent.lr": 0.001}  # recorded when the option did not exist
+    same = SimpleNamespace(checkpoint_meta={"config": {"agent.lr": 0.001, key: old}})
+    Trainer._check_resumable(same, saved)  # it ran with the value the option now defaults to
+    other = SimpleNamespace(checkpoint_meta={"config": {"agent.lr": 0.001, key: 0.0}})
+    with pytest.raises(ValueError, match=f"{key} {old!r} -> 0.0"):
+        Trainer._check_resumable(other, saved)
+
+
 def test_resume_takes_on_a_longer_run_and_other_evaluation_intervals(tmp_path):
     run = tmp_path / "run"
     train(run, total=200)

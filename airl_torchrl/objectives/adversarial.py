@@ -11,8 +11,11 @@ size, each a batch of TED transitions (``observation``, ``action``, ``("next", "
 
 Gradient penalty (Gulrajani et al. 2017, as in DAC): with x = the discriminator's inputs and
 x_hat = alpha x_E + (1 - alpha) x_pi, alpha ~ U(0, 1) per sample,
-    L_gp = lambda * E[(||grad_x_hat score(x_hat)||_2 - 1)^2],
-where score is the trainable part of the logit (DAC: the MLP; AIRL: f), and the gradient is
+    L_gp = lambda * E[(||grad_x_hat score(x_hat)||_2 - c)^2],
+with c = ``gp_center``: 1 (the default, DAC's and the thesis' one-centred penalty) or 0 (a
+zero-centred penalty, Mescheder et al. 2018; not in the thesis: with c = 1 the score keeps a
+slope of about 1 at the expert's states too, so a state-only r_psi cannot peak where the
+expert dwells). score is the trainable part of the logit (DAC: the MLP; AIRL: f), and the gradient is
 taken in the discriminator's normalised input coordinates when it normalises
 (``input_scales``). The input gradient is ``torch.func.grad``'s: the same value as
 ``autograd.grad(..., create_graph=True)``, and ``torch.compile`` traces it (it cannot trace
@@ -53,12 +56,15 @@ class AdversarialLoss(LossModule):
     out_keys = ["loss_discriminator", "loss_gradient_penalty", "accuracy_expert",
                 "accuracy_policy", "d_expert", "d_policy"]
 
-    def __init__(self, discriminator: nn.Module, *, gp_weight: float = 10.0):
+    def __init__(self, discriminator: nn.Module, *, gp_weight: float = 10.0,
+                 gp_center: float = 1.0):
         super().__init__()
         if gp_weight < 0:
             raise ValueError(f"gp_weight must be >= 0, got {gp_weight}")
+        if gp_center not in (0, 1):
+            raise ValueError(f"gp_center must be 1 (one-centred) or 0 (zero-centred), got {gp_center}")
         self.discriminator = discriminator
-        self.gp_weight = float(gp_weight)
+        self.gp_weight, self.gp_center = float(gp_weight), float(gp_center)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -152,7 +158,7 @@ class AdversarialLoss(LossModule):
         scales = input_scales(*mix) if input_scales is not None else (1.0,) * len(grads)
         # inputs the score does not use (the action of a state-only r_psi) have zero gradient
         norm = torch.sqrt(sum((g * s).pow(2).sum(-1) for g, s in zip(grads, scales)) + 1e-12)
-        return self.gp_weight * (norm - 1).pow(2).mean()
+        return self.gp_weight * (norm - self.gp_center).pow(2).mean()
 
     def _halves(self, tensordict: TensorDictBase):
         """(expert batch, its inputs and flags, the policy's inputs and flags, both halves'

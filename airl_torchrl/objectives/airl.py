@@ -60,11 +60,12 @@ def _action_bounds(actor, low, high) -> tuple[torch.Tensor, torch.Tensor]:
 class AIRLLoss(AdversarialLoss):
     def __init__(self, discriminator: AIRLDiscriminator, actor: ProbabilisticActor, *,
                  generator_reward: str = "reward_net", gp_weight: float = 10.0,
+                 gp_center: float = 1.0,
                  action_low: torch.Tensor | float | None = None,
                  action_high: torch.Tensor | float | None = None,
                  action_clamp_eps: float = 1e-4,
                  policy_log_prob: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None):
-        super().__init__(discriminator, gp_weight=gp_weight)
+        super().__init__(discriminator, gp_weight=gp_weight, gp_center=gp_center)
         if generator_reward not in GENERATOR_REWARDS:
             raise ValueError(f"generator_reward must be one of {GENERATOR_REWARDS}, "
                              f"got {generator_reward!r}")

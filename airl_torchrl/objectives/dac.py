@@ -16,8 +16,9 @@ from airl_torchrl.objectives.adversarial import AdversarialLoss
 class DACLoss(AdversarialLoss):
     uses_next_observation = uses_terminated = False  # D(s, a)
 
-    def __init__(self, discriminator: DACDiscriminator, *, gp_weight: float = 10.0):
-        super().__init__(discriminator, gp_weight=gp_weight)
+    def __init__(self, discriminator: DACDiscriminator, *, gp_weight: float = 10.0,
+                 gp_center: float = 1.0):
+        super().__init__(discriminator, gp_weight=gp_weight, gp_center=gp_center)
 
     @torch.no_grad()
     def reward(self, transitions: TensorDictBase) -> torch.Tensor:
