@@ -1,9 +1,12 @@
 """Copy the best expert and the demonstrations of an expert run into the package artifacts.
 
     python recipes/ship_expert.py runs/experts/PointMazeLeft-v0
+    python recipes/ship_expert.py runs/experts/CustomAnt-v0 runs/experts/CustomAnt-v0/demos20
 
 Writes airl_torchrl/artifacts/experts/<env_id>.pt (+ .json provenance: the run's summary and
-evaluation curve) and airl_torchrl/artifacts/demos/<env_id>/.
+evaluation curve) and airl_torchrl/artifacts/demos/<env_id>/: the run's demos/ folder, or the
+demonstration set given second (e.g. a smaller one from ``airl-torchrl demos``; it must be of
+this env).
 """
 import json
 import shutil
@@ -14,7 +17,7 @@ from airl_torchrl.artifacts import ROOT
 from airl_torchrl.logger import read_eval_csv
 
 
-def main(run_dir: str) -> None:
+def main(run_dir: str, demos_dir: str | None = None) -> None:
     run = Path(run_dir)
     summary = json.loads((run / "summary.json").read_text())
     env_id, best = summary["env_id"], summary["experts"][0]
@@ -24,14 +27,22 @@ def main(run_dir: str) -> None:
             "seeds": summary["seeds"], "demos": summary.get("demos"),
             "eval_curve": read_eval_csv(run / f"seed_{best}" / "eval.csv"),
             "agent": summary["config"]["agent"], "trainer": summary["config"]["trainer"]}
+    demos = Path(demos_dir) if demos_dir else run / "demos"
+    if demos_dir:
+        meta = json.loads((demos / "metadata.json").read_text())
+        if meta.get("env_id") != env_id:
+            raise SystemExit(f"{demos} holds demonstrations of {meta.get('env_id')}, not {env_id}")
+        info["demos"] = {"dir": str(demos), "command": meta.get("command"),
+                         "n_trajectories": meta.get("num_trajectories"),
+                         "return_mean": meta.get("expert_return_mean")}
     (ROOT / "experts" / f"{env_id}.json").write_text(json.dumps(info, indent=2))
-    if (run / "demos").is_dir():
+    if demos.is_dir():
         dest = ROOT / "demos" / env_id
         if dest.exists():
             shutil.rmtree(dest)
-        shutil.copytree(run / "demos", dest)
+        shutil.copytree(demos, dest)
     print(f"shipped {env_id}: seed {best}, final return {summary['seeds'][0]['return']:.2f}")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:3])
