@@ -26,8 +26,8 @@ class DiscriminatorConfig:
     activation: str = "tanh"
     lr: float = 1e-3
     gp_weight: float = 10.0
-    # the penalty pulls ||grad score|| to gp_center: 1 (DAC's, the thesis') or 0 (zero-centred;
-    # not in the thesis, docs/concepts/imitation.md)
+    # the penalty pulls ||grad score|| to gp_center: 1 (DAC's, which the thesis follows) or 0
+    # (zero-centred; not in the thesis, docs/concepts/imitation.md)
     gp_center: float = 1.0
     batch_size: int = 256
     # D's policy batch from the last policy_window transitions (None: the whole buffer, as in
@@ -66,7 +66,7 @@ class DiscriminatorConfig:
         if self.gp_weight < 0:
             raise ValueError(f"gp_weight must be >= 0, got {self.gp_weight}")
         if self.gp_center not in (0, 1):
-            raise ValueError(f"gp_center must be 1 (one-centred, the thesis') or 0 "
+            raise ValueError(f"gp_center must be 1 (one-centred, DAC's) or 0 "
                              f"(zero-centred), got {self.gp_center}")
         if self.policy_window is not None and (not isinstance(self.policy_window, int)
                                                or self.policy_window < self.batch_size):

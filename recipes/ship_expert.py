@@ -32,9 +32,14 @@ def main(run_dir: str, demos_dir: str | None = None) -> None:
         meta = json.loads((demos / "metadata.json").read_text())
         if meta.get("env_id") != env_id:
             raise SystemExit(f"{demos} holds demonstrations of {meta.get('env_id')}, not {env_id}")
-        info["demos"] = {"dir": str(demos), "command": meta.get("command"),
-                         "n_trajectories": meta.get("num_trajectories"),
-                         "return_mean": meta.get("expert_return_mean")}
+        returns = meta.get("expert_returns") or []
+        mean = sum(returns) / len(returns) if returns else None
+        std = (sum((r - mean) ** 2 for r in returns) / len(returns)) ** 0.5 if returns else None
+        # the keys of the run's own summary (path, return_mean/std, num_transitions) + how made
+        info["demos"] = {"path": str(demos.resolve()), "return_mean": mean, "return_std": std,
+                         "num_transitions": meta.get("num_transitions"),
+                         "num_trajectories": meta.get("num_trajectories"),
+                         "command": meta.get("command")}
     (ROOT / "experts" / f"{env_id}.json").write_text(json.dumps(info, indent=2))
     if demos.is_dir():
         dest = ROOT / "demos" / env_id

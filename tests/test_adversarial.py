@@ -7,6 +7,7 @@ from tensordict import TensorDict
 
 from airl_torchrl import make_env
 from airl_torchrl.agents import AgentConfig, make_agent
+from airl_torchrl.discriminator import DiscriminatorConfig
 from airl_torchrl.modules import AIRLDiscriminator, DACDiscriminator
 from airl_torchrl.objectives import IMPLEMENTATIONS, AIRLLoss, DACLoss
 
@@ -217,8 +218,11 @@ def test_bad_inputs(actor):
         AIRLLoss(linear_airl(), actor, generator_reward="gail")
     with pytest.raises(ValueError, match="gp_weight"):
         DACLoss(DACDiscriminator(3, 2), gp_weight=-1)
-    with pytest.raises(ValueError, match="gp_center"):
-        AIRLLoss(linear_airl(), actor, gp_center=0.5)
+    for make in (lambda: AIRLLoss(linear_airl(), actor, gp_center=0.5),
+                 lambda: DACLoss(DACDiscriminator(3, 2), gp_center=0.5),
+                 lambda: DiscriminatorConfig(gp_center=0.5)):
+        with pytest.raises(ValueError, match="gp_center"):
+            make()
     loss = DACLoss(DACDiscriminator(3, 2))
     with pytest.raises(ValueError, match="same size"):
         loss(TensorDict({"expert": transitions(S, A, S2, [False, False]),

@@ -132,3 +132,17 @@ def test_workers_are_closed_on_an_error_and_on_ctrl_c(tmp_path):
         with pytest.raises(error):
             fit(trainer, resume=False)
         assert trainer.env.is_closed and trainer.eval_env.is_closed
+
+
+@pytest.mark.parametrize("method", ["airl", "dac"])
+def test_the_configured_gradient_penalty_centre_reaches_the_loss(tmp_path, method):
+    for center in (1.0, 0.0):
+        run_dir = tmp_path / f"{method}_{center}"
+        trainer = build_imitation_run(
+            compose("off_policy_airl" if method == "airl" else "dac",
+                    [*TINY, "env.id=PointMazeLeft-v0", f"discriminator.gp_center={center}",
+                     f"run_dir={run_dir}"]), 0, run_dir)
+        try:
+            assert trainer.reward_loss.gp_center == center
+        finally:
+            trainer.close()

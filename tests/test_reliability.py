@@ -114,6 +114,9 @@ def test_a_checkpoint_recorded_before_an_option_existed_resumes_with_its_old_val
     other = SimpleNamespace(checkpoint_meta={"config": {"agent.lr": 0.001, key: 0.0}})
     with pytest.raises(ValueError, match=f"{key} {old!r} -> 0.0"):
         Trainer._check_resumable(other, saved)
+    # a value the checkpoint did record is the one compared
+    with pytest.raises(ValueError, match=f"{key} 0.0 -> {old!r}"):
+        Trainer._check_resumable(same, {**saved, key: 0.0})
 
 
 def test_resume_takes_on_a_longer_run_and_other_evaluation_intervals(tmp_path):

@@ -12,10 +12,10 @@ size, each a batch of TED transitions (``observation``, ``action``, ``("next", "
 Gradient penalty (Gulrajani et al. 2017, as in DAC): with x = the discriminator's inputs and
 x_hat = alpha x_E + (1 - alpha) x_pi, alpha ~ U(0, 1) per sample,
     L_gp = lambda * E[(||grad_x_hat score(x_hat)||_2 - c)^2],
-with c = ``gp_center``: 1 (the default, DAC's and the thesis' one-centred penalty) or 0 (a
-zero-centred penalty, Mescheder et al. 2018; not in the thesis: with c = 1 the score keeps a
-slope of about 1 at the expert's states too, so a state-only r_psi cannot peak where the
-expert dwells). score is the trainable part of the logit (DAC: the MLP; AIRL: f), and the gradient is
+with c = ``gp_center``: 1 (the default: DAC's one-centred penalty, which the thesis follows)
+or 0 (the zero-centred "0-GP" of Thanh-Tung et al. 2019 on the same interpolates; not in the
+thesis: with c = 1 the score is asked for a slope of about 1 at the expert's states too, so a
+state-only r_psi need not peak where the expert dwells). score is the trainable part of the logit (DAC: the MLP; AIRL: f), and the gradient is
 taken in the discriminator's normalised input coordinates when it normalises
 (``input_scales``). The input gradient is ``torch.func.grad``'s: the same value as
 ``autograd.grad(..., create_graph=True)``, and ``torch.compile`` traces it (it cannot trace
