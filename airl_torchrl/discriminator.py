@@ -10,6 +10,7 @@ from tensordict import TensorDict
 from airl_torchrl.guard import check_finite, check_losses_and_grads, norm_of, optimizer_params
 from airl_torchrl.modules.discriminators import REWARD_INPUTS
 from airl_torchrl.modules.networks import ACTIVATIONS, layer_widths
+from airl_torchrl.objectives.adversarial import check_gp_center
 from airl_torchrl.objectives.airl import GENERATOR_REWARDS, IMPLEMENTATIONS
 
 METHODS = ("airl", "dac")
@@ -65,9 +66,7 @@ class DiscriminatorConfig:
             raise ValueError(f"batch_size must be positive, got {self.batch_size}")
         if self.gp_weight < 0:
             raise ValueError(f"gp_weight must be >= 0, got {self.gp_weight}")
-        if self.gp_center not in (0, 1):
-            raise ValueError(f"gp_center must be 1 (one-centred, DAC's) or 0 "
-                             f"(zero-centred), got {self.gp_center}")
+        check_gp_center(self.gp_center)
         if self.policy_window is not None and (not isinstance(self.policy_window, int)
                                                or self.policy_window < self.batch_size):
             raise ValueError(f"policy_window ({self.policy_window!r}) must be null or an "

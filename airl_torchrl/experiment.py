@@ -231,8 +231,15 @@ def make_demonstrations(env_id: str, expert_paths, out, n_trajectories: int, sub
                         for p, pol in zip(expert_paths, policies)],
             "rollout_seed": seed, "command": command_line()}
     save_demonstrations(out, data, meta, overwrite=overwrite)
-    t = torch.tensor(returns)
+    summary = demos_summary(out, returns, int(data.shape[0]))
     print(f"[demos] {env_id}: {n_trajectories} trajectories, return "
-          f"{t.mean():.2f} +- {t.std(unbiased=False):.2f}, {data.shape[0]} transitions -> {out}")
-    return {"path": str(out), "return_mean": float(t.mean()), "return_std": float(t.std(unbiased=False)),
-            "num_transitions": int(data.shape[0])}
+          f"{summary['return_mean']:.2f} +- {summary['return_std']:.2f}, {data.shape[0]} "
+          f"transitions -> {out}")
+    return summary
+
+
+def demos_summary(path, returns, num_transitions: int) -> dict:
+    """What a run's summary (and a shipped expert's provenance) says of a demonstration set."""
+    t = torch.tensor(returns)
+    return {"path": str(path), "return_mean": float(t.mean()),
+            "return_std": float(t.std(unbiased=False)), "num_transitions": num_transitions}

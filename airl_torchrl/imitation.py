@@ -138,8 +138,9 @@ def build_imitation_run(cfg: ImitationRunConfig, seed: int, run_dir: str | Path)
         # FastSACLoss scores actions in closed form (same density as the actor's TanhNormal)
         fast_log_prob = agent.loss.log_prob if isinstance(agent.loss, FastSACLoss) else None
         loss = AIRLLoss(disc, agent.policy_eval, generator_reward=dcfg.generator_reward,
-                        gp_weight=dcfg.gp_weight, gp_center=dcfg.gp_center, action_low=act_spec.space.low,
-                        action_high=act_spec.space.high, policy_log_prob=fast_log_prob)
+                        gp_weight=dcfg.gp_weight, gp_center=dcfg.gp_center,
+                        action_low=act_spec.space.low, action_high=act_spec.space.high,
+                        policy_log_prob=fast_log_prob)
     else:
         disc = DACDiscriminator(obs_dim, act_dim, dcfg.hidden, dcfg.activation, absorbing=absorbing)
         loss = DACLoss(disc, gp_weight=dcfg.gp_weight, gp_center=dcfg.gp_center)

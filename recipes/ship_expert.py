@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from airl_torchrl.artifacts import ROOT
+from airl_torchrl.experiment import demos_summary
 from airl_torchrl.logger import read_eval_csv
 
 
@@ -32,14 +33,9 @@ def main(run_dir: str, demos_dir: str | None = None) -> None:
         meta = json.loads((demos / "metadata.json").read_text())
         if meta.get("env_id") != env_id:
             raise SystemExit(f"{demos} holds demonstrations of {meta.get('env_id')}, not {env_id}")
-        returns = meta.get("expert_returns") or []
-        mean = sum(returns) / len(returns) if returns else None
-        std = (sum((r - mean) ** 2 for r in returns) / len(returns)) ** 0.5 if returns else None
-        # the keys of the run's own summary (path, return_mean/std, num_transitions) + how made
-        info["demos"] = {"path": str(demos.resolve()), "return_mean": mean, "return_std": std,
-                         "num_transitions": meta.get("num_transitions"),
-                         "num_trajectories": meta.get("num_trajectories"),
-                         "command": meta.get("command")}
+        info["demos"] = {**demos_summary(demos.resolve(), meta["expert_returns"],
+                                         meta["num_transitions"]),
+                         "num_trajectories": meta["num_trajectories"], "command": meta["command"]}
     (ROOT / "experts" / f"{env_id}.json").write_text(json.dumps(info, indent=2))
     if demos.is_dir():
         dest = ROOT / "demos" / env_id

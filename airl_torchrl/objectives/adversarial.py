@@ -15,11 +15,12 @@ x_hat = alpha x_E + (1 - alpha) x_pi, alpha ~ U(0, 1) per sample,
 with c = ``gp_center``: 1 (the default: DAC's one-centred penalty, which the thesis follows)
 or 0 (the zero-centred "0-GP" of Thanh-Tung et al. 2019 on the same interpolates; not in the
 thesis: with c = 1 the score is asked for a slope of about 1 at the expert's states too, so a
-state-only r_psi need not peak where the expert dwells). score is the trainable part of the logit (DAC: the MLP; AIRL: f), and the gradient is
-taken in the discriminator's normalised input coordinates when it normalises
-(``input_scales``). The input gradient is ``torch.func.grad``'s: the same value as
-``autograd.grad(..., create_graph=True)``, and ``torch.compile`` traces it (it cannot trace
-the double backward), so a compiled discriminator update keeps the penalty.
+state-only r_psi need not peak where the expert dwells). score is the trainable part of the
+logit (DAC: the MLP; AIRL: f), and the gradient is taken in the discriminator's normalised
+input coordinates when it normalises (``input_scales``). The input gradient is
+``torch.func.grad``'s: the same value as ``autograd.grad(..., create_graph=True)``, and
+``torch.compile`` traces it (it cannot trace the double backward), so a compiled
+discriminator update keeps the penalty.
 """
 from __future__ import annotations
 
@@ -38,6 +39,12 @@ from airl_torchrl.objectives._batch import key_entry
 def _tup(key: NestedKey) -> tuple:
     return key if isinstance(key, tuple) else (key,)
 
+
+
+def check_gp_center(gp_center) -> None:
+    if gp_center not in (0, 1):
+        raise ValueError(f"gp_center must be 1 (one-centred, DAC's) or 0 (zero-centred), "
+                         f"got {gp_center}")
 
 class AdversarialLoss(LossModule):
     """Base of :class:`~airl_torchrl.objectives.AIRLLoss` and :class:`~airl_torchrl.objectives.DACLoss`."""
@@ -61,8 +68,7 @@ class AdversarialLoss(LossModule):
         super().__init__()
         if gp_weight < 0:
             raise ValueError(f"gp_weight must be >= 0, got {gp_weight}")
-        if gp_center not in (0, 1):
-            raise ValueError(f"gp_center must be 1 (one-centred) or 0 (zero-centred), got {gp_center}")
+        check_gp_center(gp_center)
         self.discriminator = discriminator
         self.gp_weight, self.gp_center = float(gp_weight), float(gp_center)
 
