@@ -35,6 +35,10 @@ class DiscriminatorConfig:
     # the thesis). AIRL's logit f - log pi scores buffer actions under the *current* pi; actions
     # of long-gone policies get log pi -> -inf once pi narrows, and D can no longer classify.
     policy_window: int | None = None
+    # AIRL: D's policy half scored with the log pi its collecting policy gave each action
+    # (stored by the collector; warm-up actions: the uniform density), not the current pi's.
+    # Not in the thesis (docs/concepts/imitation.md)
+    behaviour_log_prob: bool = False
     # AIRL: g, h and the gradient penalty on states normalised by the expert's state mean/std
     normalize_obs: bool = False
     # stop training D after this many updates (None: train it throughout): the generator then
@@ -76,8 +80,9 @@ class DiscriminatorConfig:
             raise ValueError(f"max_updates must be null or a non-negative integer, "
                              f"got {self.max_updates!r}")
         self.hidden = layer_widths("hidden", self.hidden)
-        if self.normalize_obs and self.method != "airl":
-            raise ValueError("normalize_obs is implemented for AIRL only")
+        for option in ("normalize_obs", "behaviour_log_prob"):
+            if getattr(self, option) and self.method != "airl":
+                raise ValueError(f"{option} is implemented for AIRL only")
 
 
 class DiscriminatorUpdate:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import torch
 from tensordict import unravel_key
+from tensordict.nn import ProbabilisticTensorDictModule
 
 from airl_torchrl.agents import AgentConfig, save_policy, set_fused
 from airl_torchrl.artifacts import demos_path
@@ -112,6 +113,21 @@ def half_keys(loss, half) -> list:
             if isinstance(k, tuple) and k[:len(prefix)] == prefix]
 
 
+def record_log_prob(policy: torch.nn.Module, key) -> object:
+    """Make the collecting ``policy`` write the log-density of each action it samples (under
+    ``key``, which must be its log-prob key) and return that key."""
+    modules = [m for m in policy.modules() if isinstance(m, ProbabilisticTensorDictModule)]
+    if not modules:
+        raise ValueError("discriminator.behaviour_log_prob needs a stochastic generator (SAC) "
+                         "whose actor samples its actions")
+    for m in modules:
+        if unravel_key(m.log_prob_key) != unravel_key(key):
+            raise ValueError(f"the actor writes its log-prob to {m.log_prob_key}, the loss reads "
+                             f"{key}: set_keys(log_prob=...) to match")
+        m.return_log_prob = True
+    return key
+
+
 def build_imitation_run(cfg: ImitationRunConfig, seed: int, run_dir: str | Path) -> Trainer:
     """One seed of off-policy AIRL or DAC as a :class:`~airl_torchrl.trainer.Trainer`."""
     from airl_torchrl.experiment import build_run_parts
@@ -139,6 +155,7 @@ def build_imitation_run(cfg: ImitationRunConfig, seed: int, run_dir: str | Path)
         fast_log_prob = agent.loss.log_prob if isinstance(agent.loss, FastSACLoss) else None
         loss = AIRLLoss(disc, agent.policy_eval, generator_reward=dcfg.generator_reward,
                         gp_weight=dcfg.gp_weight, gp_center=dcfg.gp_center,
+                        behaviour_log_prob=dcfg.behaviour_log_prob,
                         action_low=act_spec.space.low, action_high=act_spec.space.high,
                         policy_log_prob=fast_log_prob)
     else:
@@ -173,6 +190,8 @@ def build_imitation_run(cfg: ImitationRunConfig, seed: int, run_dir: str | Path)
                           seed, discriminator=asdict(dcfg), demos=asdict(cfg.demos),
                           absorbing=absorbing), "reward": reward_meta})
     trainer.reward_loss, trainer.reward_meta = loss, reward_meta
+    if getattr(loss, "behaviour_log_prob", False):
+        trainer.warmup_log_prob_key = record_log_prob(agent.policy_explore, loss.tensor_keys.log_prob)
     return trainer
 
 

@@ -26,6 +26,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
@@ -49,7 +50,7 @@ RESUMABLE = ("trainer.total_steps", "trainer.eval_every", "trainer.eval_episodes
              "trainer.save_buffer")
 # options added since runs were first recorded: a checkpoint's config without one ran with
 # the value given here, so resuming it with that value is no change
-ADDED_OPTIONS = {"discriminator.gp_center": 1.0}
+ADDED_OPTIONS = {"discriminator.gp_center": 1.0, "discriminator.behaviour_log_prob": False}
 
 SCHEDULES = ("step", "episode")
 
@@ -176,6 +177,17 @@ class Trainer:
         self.checkpoints = Checkpoints(self.run_dir)
         self._saved_step: int | None = None  # the env step of the last checkpoint
         self._rng_at_checkpoint: tuple | None = None  # a resumed run's generators, to restore
+        # the policy's log-prob entry in collected data, if it writes one (AIRL's
+        # behaviour_log_prob): warm-up transitions get the uniform density of their actions
+        self.warmup_log_prob_key: NestedKey | None = None
+
+    def _set_warmup_log_prob(self, data: TensorDictBase) -> None:
+        """The collector draws warm-up actions uniformly from the action spec and leaves the
+        policy's log-prob entry of those steps stale: write the uniform density there."""
+        space = self.env.action_spec_unbatched.space
+        log_density = -torch.log(space.high - space.low).sum()
+        key = self.warmup_log_prob_key
+        data.set(key, torch.full_like(data.get(key), float(log_density)))
 
     def progress_note(self) -> str:
         """'N env steps, X steps/s' for the end-of-run line (a resumed, already complete run
@@ -406,8 +418,13 @@ class Trainer:
         t0, steps0 = time.perf_counter(), self.env_steps
         last_eval = float("nan")
         try:
+            collected = 0
             for batch in collector:
                 data = batch.reshape(-1)  # [envs, time] -> one row per transition
+                # whole batches are random while the frames before them < init_random_frames
+                if self.warmup_log_prob_key is not None and collected < warmup_left:
+                    self._set_warmup_log_prob(data)
+                collected += data.numel()
                 self.replay_buffer.extend(data)
                 self.env_steps += data.numel()
                 self.episodes += int(data["next", "done"].sum())

@@ -106,6 +106,35 @@ def test_bce_labels_expert_one_policy_zero_and_weights(actor):
     assert out["d_policy"].item() == pytest.approx(sig(lp).mean().item(), rel=1e-5)
 
 
+def test_behaviour_log_prob_scores_the_policy_half_with_the_stored_density(actor):
+    """logit = f - log mu(a|s) for the policy half (mu: the collecting policy, its log-density
+    stored in the batch), f - log pi(a|s) under the current pi for the expert half."""
+    d = linear_airl()
+    loss = AIRLLoss(d, actor, gp_weight=0.0, behaviour_log_prob=True)
+    e = transitions(S, A, S2, [False, False])
+    p = transitions(S2, A, S, [False, False])
+    p["action_log_prob"] = torch.tensor([3.0, -7.0])
+    out = loss(TensorDict({"expert": e, "policy": p}, []))
+    f = lambda s, s2: g_hand(s) + GAMMA * h_hand(s2) - h_hand(s)  # noqa: E731
+    le = [f(S[i], S2[i]) - hand_log_pi(actor, S[i], A[i]) for i in range(2)]
+    lp = [f(S2[0], S[0]) - 3.0, f(S2[1], S[1]) + 7.0]
+    softplus = lambda x: math.log1p(math.exp(x))  # noqa: E731  -log(1 - D) of a logit x
+    expected = sum(softplus(-x) for x in le) / 2 + sum(softplus(x) for x in lp) / 2
+    assert out["loss_discriminator"].item() == pytest.approx(expected, rel=1e-5)
+    # the stored density is what changes the loss: the current pi gives another value
+    current = AIRLLoss(d, actor, gp_weight=0.0)(TensorDict({"expert": e, "policy": p}, []))
+    assert abs(current["loss_discriminator"].item() - expected) > 1e-2
+    assert ("policy", "action_log_prob") in loss.in_keys
+    assert ("policy", "action_log_prob") not in AIRLLoss(d, actor).in_keys
+    del p["action_log_prob"]
+    with pytest.raises(KeyError, match="action_log_prob"):
+        loss(TensorDict({"expert": e, "policy": p}, []))
+    p["lp"] = torch.tensor([[1.0, 2.0], [3.0, 4.0]])
+    loss.set_keys(log_prob="lp")
+    with pytest.raises(ValueError, match="one entry per transition"):
+        loss(TensorDict({"expert": e, "policy": p}, []))
+
+
 def test_confident_correct_discriminator_has_low_loss_and_swapped_high():
     d = DACDiscriminator(3, 2, hidden=())
     with torch.no_grad():  # logit = 10 * s_0: expert s_0 = +1, policy s_0 = -1

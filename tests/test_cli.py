@@ -67,6 +67,8 @@ def test_every_subcommand_has_help(command, capsys):
     (["imitate", "discriminator.gp_weight=abc"], "discriminator.gp_weight: Value 'abc'"),
     (["imitate", "discriminator.gp_weight=-1"], "discriminator.gp_weight must be >= 0"),
     (["imitate", "discriminator.gp_center=2"], "gp_center must be 1"),
+    (["imitate", "--config-name", "dac", "discriminator.behaviour_log_prob=true"],
+     "behaviour_log_prob is implemented for AIRL only"),
     (["imitate", "trainer.warmup_steps=1.5"], "trainer.warmup_steps: Value '1.5' of type 'float' could not be converted to Integer"),
     (["imitate", "absorbing=maybe"], "absorbing: Value 'maybe' is not a valid bool"),
     (["imitate", "logger.wandb=maybe"], "logger.wandb: Value 'maybe' is not a valid bool"),

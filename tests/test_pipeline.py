@@ -146,3 +146,43 @@ def test_the_configured_gradient_penalty_centre_reaches_the_loss(tmp_path, metho
             assert trainer.reward_loss.gp_center == center
         finally:
             trainer.close()
+
+
+def test_behaviour_log_prob_stores_the_collecting_policys_density(tmp_path):
+    """With discriminator.behaviour_log_prob the collector stores log pi of each sampled action
+    under the policy that sampled it (the warm-up's uniform actions: the uniform density), and
+    D's policy batch carries it to the loss."""
+    run_dir = tmp_path / "behaviour"
+    trainer = build_imitation_run(compose("off_policy_airl", [
+        *TINY, "env.id=PointMazeLeft-v0", "discriminator.behaviour_log_prob=true",
+        f"run_dir={run_dir}"]), 0, run_dir)
+    try:
+        disc_update = dict(trainer.phases)["discriminator"]
+        trainer.phases = []  # no updates: the collecting policy stays the one below
+        trainer.train()
+        rows = trainer.replay_buffer.storage[:300]
+        space = trainer.env.action_spec_unbatched.space
+        uniform = -torch.log(space.high - space.low).sum()
+        stored = rows["action_log_prob"]
+        assert torch.allclose(stored[:200], uniform.expand(200))
+        actor = trainer.agent.policy_eval
+        dist = actor.get_dist(rows[200:].select("observation").clone())
+        assert torch.allclose(stored[200:], dist.log_prob(rows[200:]["action"]), atol=1e-4)
+        assert not torch.allclose(stored[200:], uniform.expand(100))
+        assert "action_log_prob" in disc_update.batch()["policy"].keys()
+    finally:
+        trainer.close()
+
+
+def test_record_log_prob_refuses_a_deterministic_policy_and_a_key_it_does_not_write():
+    from airl_torchrl import make_env
+    from airl_torchrl.agents import AgentConfig, make_agent
+    from airl_torchrl.imitation import record_log_prob
+
+    env = make_env("PointMazeLeft-v0")
+    td3 = make_agent(env, AgentConfig(algorithm="td3", hidden=(8,)))
+    with pytest.raises(ValueError, match="needs a stochastic generator"):
+        record_log_prob(td3.policy_explore, "action_log_prob")
+    sac = make_agent(env, AgentConfig(hidden=(8,)))
+    with pytest.raises(ValueError, match="set_keys"):
+        record_log_prob(sac.policy_explore, "other_log_prob")

@@ -39,12 +39,11 @@ from airl_torchrl.objectives._batch import key_entry
 def _tup(key: NestedKey) -> tuple:
     return key if isinstance(key, tuple) else (key,)
 
-
-
 def check_gp_center(gp_center) -> None:
     if gp_center not in (0, 1):
         raise ValueError(f"gp_center must be 1 (one-centred, DAC's) or 0 (zero-centred), "
                          f"got {gp_center}")
+
 
 class AdversarialLoss(LossModule):
     """Base of :class:`~airl_torchrl.objectives.AIRLLoss` and :class:`~airl_torchrl.objectives.DACLoss`."""
@@ -195,10 +194,16 @@ class AdversarialLoss(LossModule):
                              f"per transition ({rows}), got shape {tuple(w.shape)}")
         return w.reshape(rows, 1)
 
+    def _log_pi_both(self, both, n_expert: int, policy: TensorDictBase):
+        """log pi of both halves' actions (expert rows first), for D's logit."""
+        return self.log_pi(both[0], both[1])
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         expert, inputs_e, term_e, inputs_p, term_p, both = self._halves(tensordict)
-        logit = self._logits(both, torch.cat([term_e, term_p]))
-        logit_e, logit_p = logit.split([inputs_e[0].shape[0], inputs_p[0].shape[0]])
+        n_e = inputs_e[0].shape[0]
+        logit = (self.discriminator.score(*both, torch.cat([term_e, term_p]))
+                 - self._log_pi_both(both, n_e, self._entry(tensordict, "policy")))
+        logit_e, logit_p = logit.split([n_e, inputs_p[0].shape[0]])
         bce_e = F.binary_cross_entropy_with_logits(logit_e, torch.ones_like(logit_e), reduction="none")
         bce_p = F.binary_cross_entropy_with_logits(logit_p, torch.zeros_like(logit_p), reduction="none")
         w = self._expert_weight(expert, logit_e.shape[0])

@@ -8,6 +8,13 @@ log pi is the current generator's tanh-squashed Gaussian log-density, tanh corre
 same density in closed form, cheaper; docs/concepts/performance.md); actions are clamped slightly inside the
 bounds first, since expert actions on the bound have log pi = +inf under a tanh policy.
 
+``behaviour_log_prob=True`` (not in the thesis) scores the *policy* half with the log-density
+its collecting policy gave each action, read from the batch (``tensor_keys.log_prob``, the
+``"action_log_prob"`` a ``ProbabilisticActor(return_log_prob=True)`` writes), in place of the
+current pi's: a replay buffer is a mixture of past policies, and once the current pi is
+narrow it gives their actions log pi -> -inf, hence a large logit whatever f is. The expert
+half and the generator reward keep the current pi.
+
 Generator reward (section 3.2.3), chosen by ``generator_reward``:
     "airl":       log D - log(1 - D) = f - log pi                          (eq. 3.5-3.7)
     "reward_net": r_psi = g(s) or g(s, a)
@@ -17,14 +24,16 @@ Implementations 1-4 of the thesis are (reward_input, generator_reward) =
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
 from torchrl.modules import ProbabilisticActor
 
 from airl_torchrl.modules.discriminators import AIRLDiscriminator
-from airl_torchrl.objectives.adversarial import AdversarialLoss
+from airl_torchrl.objectives.adversarial import AdversarialLoss, _tup
 
 GENERATOR_REWARDS = ("airl", "reward_net")
 IMPLEMENTATIONS = {1: ("state_action", "airl"), 2: ("state", "airl"),
@@ -58,9 +67,15 @@ def _action_bounds(actor, low, high) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class AIRLLoss(AdversarialLoss):
+    @dataclass
+    class _AcceptedKeys(AdversarialLoss._AcceptedKeys):
+        log_prob: NestedKey = "action_log_prob"  # the behaviour policy's (behaviour_log_prob)
+
+    default_keys = _AcceptedKeys
+
     def __init__(self, discriminator: AIRLDiscriminator, actor: ProbabilisticActor, *,
                  generator_reward: str = "reward_net", gp_weight: float = 10.0,
-                 gp_center: float = 1.0,
+                 gp_center: float = 1.0, behaviour_log_prob: bool = False,
                  action_low: torch.Tensor | float | None = None,
                  action_high: torch.Tensor | float | None = None,
                  action_clamp_eps: float = 1e-4,
@@ -70,6 +85,7 @@ class AIRLLoss(AdversarialLoss):
             raise ValueError(f"generator_reward must be one of {GENERATOR_REWARDS}, "
                              f"got {generator_reward!r}")
         self.generator_reward = generator_reward
+        self.behaviour_log_prob = bool(behaviour_log_prob)
         # the generator is trained elsewhere (SACLoss); it is only read here
         self.__dict__["actor"] = actor
         self.__dict__["policy_log_prob"] = policy_log_prob  # (obs, act) -> log pi, shape batch
@@ -87,6 +103,23 @@ class AIRLLoss(AdversarialLoss):
         obs_key = self.actor.in_keys[0]
         dist = self.actor.get_dist(TensorDict({obs_key: obs}, obs.shape[:-1]))
         return dist.log_prob(act).unsqueeze(-1)
+
+    @property
+    def in_keys(self) -> list:
+        keys = super().in_keys
+        k = self.tensor_keys
+        return keys + [(k.policy, *_tup(k.log_prob))] if self.behaviour_log_prob else keys
+
+    def _log_pi_both(self, both, n_expert: int, policy: TensorDictBase):
+        if not self.behaviour_log_prob:
+            return super()._log_pi_both(both, n_expert, policy)
+        # the expert half under the current pi, the policy half under its collecting policy
+        behaviour = self._entry(policy, "log_prob").reshape(-1, 1).to(both[0].dtype)
+        if behaviour.shape[0] != both[0].shape[0] - n_expert:
+            raise ValueError(f"AIRLLoss: the policy half's {self.tensor_keys.log_prob} must "
+                             f"have one entry per transition, got shape "
+                             f"{tuple(self._entry(policy, 'log_prob').shape)}")
+        return torch.cat([self.log_pi(both[0][:n_expert], both[1][:n_expert]), behaviour])
 
     @torch.no_grad()
     def reward(self, transitions: TensorDictBase) -> torch.Tensor:
