@@ -18,6 +18,8 @@ NOT_SETTINGS = ("seeds", "threads", "run_dir", "overwrite", "resume", "smoke", "
                 "trainer.progress", "trainer.eval_", "trainer.log_every", "trainer.checkpoint_",
                 "trainer.save_buffer", "agent.compile", "agent.fused_optimizer", "agent.sac_loss",
                 "discriminator.compile", "env.device", "env.batched", "env.id", "transfer.env_id")
+# the thesis' own variants of its main setting, reported as such (not as options it did not have)
+THESIS_VARIANTS = {"transfer.random_start": "section 5.3.2"}
 BUDGETS = ("trainer.total_steps", "trainer.warmup_steps", "transfer.trainer.total_steps",
            "transfer.trainer.warmup_steps")
 
@@ -25,7 +27,20 @@ BUDGETS = ("trainer.total_steps", "trainer.warmup_steps", "transfer.trainer.tota
 def options_not_in_the_thesis(cfg) -> list[str]:
     """``key=value (thesis: value)`` for each setting of the TransferRunConfig ``cfg`` that
     differs from the library's defaults, which are the thesis' settings (with the corrections
-    docs/concepts/imitation.md lists); budgets and bookkeeping aside."""
+    docs/concepts/imitation.md lists); budgets, bookkeeping and the thesis' own variants
+    (:func:`thesis_variants`) aside."""
+    return [f"{k}={ours} (thesis: {thesis})" for k, ours, thesis in _differences(cfg)
+            if k not in THESIS_VARIANTS]
+
+
+def thesis_variants(cfg) -> list[str]:
+    """``key=value (section)`` for each variant the thesis itself ran that ``cfg`` uses."""
+    return [f"{k}={ours} ({THESIS_VARIANTS[k]})" for k, ours, _ in _differences(cfg)
+            if k in THESIS_VARIANTS]
+
+
+def _differences(cfg) -> list[tuple[str, object, object]]:
+    """(key, value in ``cfg``, the thesis' value) of each setting that differs."""
     from airl_torchrl.configs import TransferRunConfig, as_dict, flat
 
     def settings(c):  # an empty override section ({}) is no setting
@@ -36,7 +51,7 @@ def options_not_in_the_thesis(cfg) -> list[str]:
         for k in ours:
             if k.startswith(f"transfer.{stage}."):
                 thesis.setdefault(k, thesis.get(k.replace("transfer.", "", 1)))
-    return [f"{k}={ours.get(k)} (thesis: {thesis.get(k)})" for k in sorted(set(ours) | set(thesis))
+    return [(k, ours.get(k), thesis.get(k)) for k in sorted(set(ours) | set(thesis))
             if ours.get(k) != thesis.get(k) and k not in BUDGETS and not k.startswith(NOT_SETTINGS)]
 
 
@@ -111,11 +126,12 @@ def run_quickstart(cfg) -> dict:
         if summary.get("expert_return_target") is not None else None,
         ylabel="true return")
     wall = time.perf_counter() - t0
-    options = options_not_in_the_thesis(cfg)
+    options, variants = options_not_in_the_thesis(cfg), thesis_variants(cfg)
     settings = (f"{budget_line(cfg)}\nOptions the thesis did not have: "
-                + ("; ".join(options) if options else "none") + ".")
+                + ("; ".join(options) if options else "none") + ".\nVariants the thesis ran "
+                "beside its main setting: " + ("; ".join(variants) if variants else "none") + ".")
     report = f"{table}\n\n{settings}\n\nTotal wall time: {wall:.0f} s. Plot: {plot}\n"
     own(run_dir / "results.md").write_text(report)
     print("\n" + report)
     return {**summary, "table": table, "plot": str(plot), "wall_seconds": wall,
-            "options_not_in_the_thesis": options}
+            "options_not_in_the_thesis": options, "thesis_variants": variants}
