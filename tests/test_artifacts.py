@@ -10,7 +10,7 @@ from airl_torchrl.data import load_demonstrations
 from airl_torchrl.evaluation import evaluate
 
 REQUIRED = ["PointMazeLeft-v0", "PointMazeRight-v0", "Hopper-v5", "HalfCheetah-v5", "Walker2d-v5",
-            "CustomAnt-v0", "DisabledAnt-v0"]
+            "CustomAnt-v0", "DisabledAnt-v0", "Ant-v5"]
 SHIPPED = sorted(p.stem for p in (ROOT / "experts").glob("*.pt"))
 
 
