@@ -15,6 +15,8 @@ import json
 import time
 from pathlib import Path
 
+import torch
+
 from airl_torchrl.agents import AgentConfig, agent_config_from_dict, load_policy, save_policy
 from airl_torchrl.artifacts import expert_path
 from airl_torchrl.configs import TransferRunConfig, as_dict, parse_config
@@ -98,8 +100,10 @@ def build_transfer_run(cfg: TransferRunConfig, seed: int, run_dir: Path, reward_
         start_policy = load_policy(t.start_policy or expert_path(target),
                                    make_env(target, device=device), device=device)
 
-    def starts(i):
-        return ([RandomStartStates(start_policy, max_steps=t.random_start_max_steps)]
+    def starts(i):  # its own seeded draws: the run does not depend on what ran before it
+        return ([RandomStartStates(start_policy, max_steps=t.random_start_max_steps,
+                                   generator=torch.Generator().manual_seed(
+                                       seed + 100_000 * i + 30_000))]
                 if start_policy is not None else [])
 
     # agent.obs_norm=expert: the imitation stage's normalisation, by the states of the

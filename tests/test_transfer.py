@@ -119,3 +119,25 @@ def test_top_level_trainer_settings_reach_the_transfer_stage(tmp_path):
     trainer = build_transfer_run(cfg, 0, tmp_path / "t", reward_path("PointMazeLeft-v0"))
     assert trainer.cfg.total_steps == 250 and trainer.cfg.batch_size == 16
     assert trainer.cfg.schedule == "step"
+
+
+def test_random_start_draws_come_from_the_seed_not_from_what_ran_before(tmp_path):
+    """The start phase's lengths are drawn from a generator of the run's seed, not from the
+    global stream, which whatever else runs in the process moves on."""
+    def start_steps(name, seed, draw_before):
+        trainer = build_transfer_run(transfer_cfg(tmp_path, "transfer.random_start=true"), seed,
+                                     tmp_path / name, reward_path("PointMazeLeft-v0"))
+        torch.manual_seed(draw_before)  # the global stream, as something else left it
+        try:
+            starts = next(t for t in trainer.env.transform if type(t).__name__ == "RandomStartStates")
+            steps = []
+            for _ in range(5):
+                trainer.env.reset()
+                steps.append(starts.last_start_steps)
+            return steps
+        finally:
+            trainer.close()
+
+    first = start_steps("a", 0, draw_before=1)
+    assert start_steps("b", 0, draw_before=2) == first
+    assert start_steps("c", 1, draw_before=1) != first
