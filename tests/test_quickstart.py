@@ -21,8 +21,8 @@ def test_quickstart_smoke_writes_its_table_and_plot(tmp_path):
         assert row in report and row in out.stdout
     assert "| 400 |" in report  # the smoke budget reached both stages' env steps
     assert "Budget: imitation 400 env steps (200 random), transfer 400 (200 random)" in report
-    assert "Options the thesis did not have: discriminator.behaviour_log_prob=True" in out.stdout
-    assert "Variants the thesis ran beside its main setting: transfer.random_start=True" in out.stdout
+    assert "Options the thesis did not have: none." in out.stdout
+    assert "Variants the thesis ran beside its main setting: none." in out.stdout
     png = run / "quickstart.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for stage in ("imitation", "transfer"):  # a progress bar per stage
@@ -57,15 +57,15 @@ def test_the_report_names_each_option_the_thesis_did_not_have():
     def options(*overrides):
         return options_not_in_the_thesis(config(*overrides))
 
-    # the quickstart's own: one option the thesis did not have, one variant it ran (5.3.2)
-    shipped = ["discriminator.behaviour_log_prob=True (thesis: False)"]
     assert options("trainer.total_steps=999", "threads=1", "agent.fused_optimizer=false",
-                   "trainer.eval_every=100", "logger.wandb=false") == shipped
-    assert thesis_variants(config()) == ["transfer.random_start=True (section 5.3.2)"]
-    assert options("discriminator.behaviour_log_prob=false", "transfer.random_start=false") == []
-    assert thesis_variants(config("transfer.random_start=false")) == []
+                   "trainer.eval_every=100", "logger.wandb=false") == []
+    # a variant the thesis ran (5.3.2) is reported apart from the options it did not have
+    assert thesis_variants(config()) == []
+    assert options("transfer.random_start=true") == []
+    assert thesis_variants(config("transfer.random_start=true")) == [
+        "transfer.random_start=True (section 5.3.2)"]
     assert options("discriminator.policy_window=5000", "+transfer.agent.lr=3e-4",
-                   "demos.start_prob=0.5") == [
-        "demos.start_prob=0.5 (thesis: 0.0)", *shipped,
+                   "demos.start_prob=0.5", "discriminator.behaviour_log_prob=true") == [
+        "demos.start_prob=0.5 (thesis: 0.0)", "discriminator.behaviour_log_prob=True (thesis: False)",
         "discriminator.policy_window=5000 (thesis: None)",
         "transfer.agent.lr=0.0003 (thesis: 0.001)"]

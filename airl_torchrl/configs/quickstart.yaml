@@ -8,17 +8,12 @@ defaults:
   - override hydra/launcher: local   # multirun (-m): local parallel processes; or slurm, basic
   - _self_
 threads: 2          # torch intra-op threads: both cores of a 2-core machine
-discriminator:
-  # not in the thesis: D scores its policy half with the log pi of the policy that collected
-  # each transition (docs/quickstart.md: with the current pi's, D misclassifies after 10k steps)
-  behaviour_log_prob: true
 trainer:
   total_steps: 30000
   warmup_steps: 3000
   eval_every: 2500
   save_buffer: false
 transfer:
-  random_start: true  # thesis 5.3.2: episodes start along the target expert's trajectories
   trainer:
     total_steps: 30000
     warmup_steps: 3000
