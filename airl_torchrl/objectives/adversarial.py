@@ -39,6 +39,7 @@ from airl_torchrl.objectives._batch import key_entry
 def _tup(key: NestedKey) -> tuple:
     return key if isinstance(key, tuple) else (key,)
 
+
 def check_gp_center(gp_center) -> None:
     if gp_center not in (0, 1):
         raise ValueError(f"gp_center must be 1 (one-centred, DAC's) or 0 (zero-centred), "
@@ -141,9 +142,12 @@ class AdversarialLoss(LossModule):
             raise ValueError(f"{name}: terminated must have shape {tuple(batch) + (1,)}"
                              f", got {tuple(terminated.shape)}")
 
-    def _logits(self, inputs, terminated) -> torch.Tensor:
-        """logit D = score - log pi(a|s) (DAC: log pi = 0) of the discriminator's inputs."""
-        return self.discriminator.score(*inputs, terminated) - self.log_pi(inputs[0], inputs[1])
+    def _logits(self, inputs, terminated, log_pi=None) -> torch.Tensor:
+        """logit D = score - log pi(a|s) (DAC: log pi = 0) of the discriminator's inputs; log pi
+        of the current generator unless given."""
+        if log_pi is None:
+            log_pi = self.log_pi(inputs[0], inputs[1])
+        return self.discriminator.score(*inputs, terminated) - log_pi
 
     def logits(self, td: TensorDictBase) -> torch.Tensor:
         """logit D for a batch of transitions."""
@@ -201,8 +205,8 @@ class AdversarialLoss(LossModule):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         expert, inputs_e, term_e, inputs_p, term_p, both = self._halves(tensordict)
         n_e = inputs_e[0].shape[0]
-        logit = (self.discriminator.score(*both, torch.cat([term_e, term_p]))
-                 - self._log_pi_both(both, n_e, self._entry(tensordict, "policy")))
+        logit = self._logits(both, torch.cat([term_e, term_p]),
+                             self._log_pi_both(both, n_e, self._entry(tensordict, "policy")))
         logit_e, logit_p = logit.split([n_e, inputs_p[0].shape[0]])
         bce_e = F.binary_cross_entropy_with_logits(logit_e, torch.ones_like(logit_e), reduction="none")
         bce_p = F.binary_cross_entropy_with_logits(logit_p, torch.zeros_like(logit_p), reduction="none")
