@@ -113,9 +113,10 @@ def half_keys(loss, half) -> list:
             if isinstance(k, tuple) and k[:len(prefix)] == prefix]
 
 
-def record_log_prob(policy: torch.nn.Module, key) -> object:
-    """Make the collecting ``policy`` write the log-density of each action it samples (under
-    ``key``, which must be its log-prob key) and return that key."""
+def record_log_prob(policy: torch.nn.Module, key) -> None:
+    """Make the collecting ``policy`` write the log-density of each action it samples under
+    ``key``, which must be its log-prob key. (A SAC agent collects with its evaluation actor,
+    which then writes it in evaluation too, unused.)"""
     modules = [m for m in policy.modules() if isinstance(m, ProbabilisticTensorDictModule)]
     if not modules:
         raise ValueError("discriminator.behaviour_log_prob needs a stochastic generator (SAC) "
@@ -125,7 +126,6 @@ def record_log_prob(policy: torch.nn.Module, key) -> object:
             raise ValueError(f"the actor writes its log-prob to {m.log_prob_key}, the loss reads "
                              f"{key}: set_keys(log_prob=...) to match")
         m.return_log_prob = True
-    return key
 
 
 def build_imitation_run(cfg: ImitationRunConfig, seed: int, run_dir: str | Path) -> Trainer:
@@ -182,16 +182,19 @@ def build_imitation_run(cfg: ImitationRunConfig, seed: int, run_dir: str | Path)
     reward_meta = {"env_id": p.env_id, "method": dcfg.method, "absorbing": absorbing,
                    "gamma": p.agent_cfg.gamma, "discriminator_config": asdict(dcfg),
                    "obs_dim": obs_dim, "act_dim": act_dim}
+    # behaviour_log_prob: the collecting actor writes log pi of each action it samples
+    log_prob_key = loss.tensor_keys.log_prob if dcfg.behaviour_log_prob else None
+    if log_prob_key is not None:
+        record_log_prob(agent.policy_explore, log_prob_key)
     trainer = Trainer(tcfg, env, p.eval_env, agent, run_dir, logger=p.logger,
                       replay_buffer=replay_buffer, phases=phases,
                       extra_eval_rewards={"learned": loss.reward},
                       extra_state={"discriminator": disc, "discriminator_optimizer": disc_opt},
                       checkpoint_meta={**p.checkpoint_meta(
                           seed, discriminator=asdict(dcfg), demos=asdict(cfg.demos),
-                          absorbing=absorbing), "reward": reward_meta})
+                          absorbing=absorbing), "reward": reward_meta},
+                      warmup_log_prob_key=log_prob_key)
     trainer.reward_loss, trainer.reward_meta = loss, reward_meta
-    if getattr(loss, "behaviour_log_prob", False):
-        trainer.warmup_log_prob_key = record_log_prob(agent.policy_explore, loss.tensor_keys.log_prob)
     return trainer
 
 

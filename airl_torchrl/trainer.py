@@ -139,7 +139,11 @@ class Trainer:
                  phases: Sequence[tuple[str, Phase]] | None = None,
                  extra_eval_rewards: Mapping[str, Callable] | None = None,
                  extra_state: Mapping[str, object] | None = None,
-                 checkpoint_meta: Mapping | None = None):
+                 checkpoint_meta: Mapping | None = None,
+                 warmup_log_prob_key: NestedKey | None = None):
+        """``warmup_log_prob_key``: where the collecting policy writes its log pi, if it does
+        (AIRL's ``behaviour_log_prob``); the warm-up's random transitions get there the uniform
+        density of the action box their actions were drawn from."""
         algorithm = agent.config.algorithm if agent.config is not None else None
         if cfg.eval_critic and algorithm not in ("td3", "ddpg"):
             # SAC's soft Q includes the entropy bonus of its stochastic policy: it is not the
@@ -177,17 +181,16 @@ class Trainer:
         self.checkpoints = Checkpoints(self.run_dir)
         self._saved_step: int | None = None  # the env step of the last checkpoint
         self._rng_at_checkpoint: tuple | None = None  # a resumed run's generators, to restore
-        # the policy's log-prob entry in collected data, if it writes one (AIRL's
-        # behaviour_log_prob): warm-up transitions get the uniform density of their actions
-        self.warmup_log_prob_key: NestedKey | None = None
+        self.warmup_log_prob_key = warmup_log_prob_key
+        if warmup_log_prob_key is not None:
+            space = env.action_spec_unbatched.space
+            self._uniform_log_density = float(-torch.log(space.high - space.low).sum())
 
     def _set_warmup_log_prob(self, data: TensorDictBase) -> None:
         """The collector draws warm-up actions uniformly from the action spec and leaves the
         policy's log-prob entry of those steps stale: write the uniform density there."""
-        space = self.env.action_spec_unbatched.space
-        log_density = -torch.log(space.high - space.low).sum()
         key = self.warmup_log_prob_key
-        data.set(key, torch.full_like(data.get(key), float(log_density)))
+        data.set(key, torch.full_like(data.get(key), self._uniform_log_density))
 
     def progress_note(self) -> str:
         """'N env steps, X steps/s' for the end-of-run line (a resumed, already complete run

@@ -3,6 +3,7 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict
 
 from airl_torchrl import make_env
@@ -208,6 +209,25 @@ def test_absorbing_action_is_masked(actor):
     real = [[0.0, 0.0, 0.0]]
     assert not torch.allclose(loss.logits(transitions(real, [[0.9, -0.9]], real, [False])),
                               loss.logits(transitions(real, [[0.0, 0.0]], real, [False])))
+
+
+def test_behaviour_log_prob_scores_absorbing_policy_rows_as_expert_rows(actor):
+    """D reads (s_a, 0) at an absorbing state in either half: under behaviour_log_prob the
+    policy half's absorbing rows keep the current pi's log pi(0|s_a), its real rows the stored
+    density."""
+    d = linear_airl(absorbing=True)
+    loss = AIRLLoss(d, actor, gp_weight=0.0, behaviour_log_prob=True)
+    rows = [[0.0, 0.0, 1.0], [0.1, 0.2, 0.0]]  # an absorbing state, a real one
+    e = transitions(rows, A, rows, [False, False])
+    p = transitions(rows, A, rows, [False, False])
+    p["action_log_prob"] = torch.tensor([5.0, -7.0])
+    out = loss(TensorDict({"expert": e, "policy": p}, []))
+    current = loss.logits(p)  # f - log pi under the current pi, action of s_a masked
+    log_pi_real = loss.log_pi(torch.tensor([rows[1]]), torch.tensor([A[1]]))[0, 0]
+    lp = torch.stack([current[0, 0], current[1, 0] + log_pi_real + 7.0])
+    le = loss.logits(e)[:, 0]
+    expected = F.softplus(-le).mean() + F.softplus(lp).mean()
+    assert out["loss_discriminator"].item() == pytest.approx(expected.item(), rel=1e-5)
 
 
 @pytest.mark.parametrize("impl", [1, 2, 3, 4])

@@ -148,27 +148,30 @@ def test_the_configured_gradient_penalty_centre_reaches_the_loss(tmp_path, metho
             trainer.close()
 
 
-def test_behaviour_log_prob_stores_the_collecting_policys_density(tmp_path):
+@pytest.mark.parametrize("frames_per_batch, n_random", [(1, 200), (64, 256)])
+def test_behaviour_log_prob_stores_the_collecting_policys_density(tmp_path, frames_per_batch,
+                                                                   n_random):
     """With discriminator.behaviour_log_prob the collector stores log pi of each sampled action
-    under the policy that sampled it (the warm-up's uniform actions: the uniform density), and
-    D's policy batch carries it to the loss."""
+    under the policy that sampled it (the warm-up's uniform actions: the uniform density; the
+    collector draws whole batches at random while fewer than warmup_steps frames came before
+    them: 4 batches of 64 for 200), and D's policy batch carries it to the loss."""
     run_dir = tmp_path / "behaviour"
     trainer = build_imitation_run(compose("off_policy_airl", [
         *TINY, "env.id=PointMazeLeft-v0", "discriminator.behaviour_log_prob=true",
-        f"run_dir={run_dir}"]), 0, run_dir)
+        f"trainer.frames_per_batch={frames_per_batch}", f"run_dir={run_dir}"]), 0, run_dir)
     try:
         disc_update = dict(trainer.phases)["discriminator"]
         trainer.phases = []  # no updates: the collecting policy stays the one below
         trainer.train()
-        rows = trainer.replay_buffer.storage[:300]
+        rows = trainer.replay_buffer.storage[:len(trainer.replay_buffer)]
         space = trainer.env.action_spec_unbatched.space
         uniform = -torch.log(space.high - space.low).sum()
-        stored = rows["action_log_prob"]
-        assert torch.allclose(stored[:200], uniform.expand(200))
+        stored, policy_rows = rows["action_log_prob"], rows[n_random:]
+        assert torch.allclose(stored[:n_random], uniform.expand(n_random))
         actor = trainer.agent.policy_eval
-        dist = actor.get_dist(rows[200:].select("observation").clone())
-        assert torch.allclose(stored[200:], dist.log_prob(rows[200:]["action"]), atol=1e-4)
-        assert not torch.allclose(stored[200:], uniform.expand(100))
+        dist = actor.get_dist(policy_rows.select("observation").clone())
+        assert torch.allclose(stored[n_random:], dist.log_prob(policy_rows["action"]), atol=1e-4)
+        assert not torch.isclose(stored[n_random:], uniform).any()
         assert "action_log_prob" in disc_update.batch()["policy"].keys()
     finally:
         trainer.close()

@@ -415,3 +415,25 @@ def test_a_transforms_generator_is_saved_and_restored_with_the_env():
     first = [env.reset()["observation"] for _ in range(6)]
     set_env_rng_state(env, saved)
     assert all(torch.equal(a, env.reset()["observation"]) for a in first)
+
+
+def test_a_state_recorded_before_a_transform_had_a_generator_restores_the_rest():
+    """A checkpoint of a run whose transform drew from the global stream (random starts before
+    they had a seeded generator) records no transform generators: resuming keeps the
+    transform's freshly seeded one and restores the env's own; another mismatch is refused."""
+    from airl_torchrl.envs import make_env, set_env_rng_state
+    from airl_torchrl.transforms import DemoStartStates
+
+    states = torch.tensor([[0.1, 0.2, 0.3], [0.3, 0.2, 0.1]])
+    env = make_env("PointMazeLeft-v0", seed=0, transforms=[
+        DemoStartStates(states, prob=0.5, generator=torch.Generator().manual_seed(3))])
+    env.reset()
+    saved = env_rng_state(env)
+    generator = saved["transforms"][0]
+    for _ in range(3):
+        env.reset()  # moves the env's generator on
+    assert env_rng_state(env)["np_random"] != saved["np_random"]
+    set_env_rng_state(env, {**saved, "transforms": []})
+    assert env_rng_state(env)["np_random"] == saved["np_random"]
+    with pytest.raises(ValueError, match="does not have the generators"):
+        set_env_rng_state(env, {**saved, "transforms": [generator, generator]})

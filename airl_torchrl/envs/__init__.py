@@ -159,11 +159,14 @@ def set_env_rng_state(env: EnvBase, state: dict) -> None:
     """Put back :func:`env_rng_state`'s generator states (an env of the same transforms)."""
     gym_env = _gym_env(env)
     generators = _transform_generators(env)
-    if gym_env is None or len(generators) != len(state["transforms"]):
+    saved = state["transforms"]
+    if not saved:  # recorded before its transforms had generators (random starts before
+        generators = []  # c63e05d drew from the global stream): those start from their seed
+    if gym_env is None or len(generators) != len(saved):
         raise ValueError(f"{type(env).__name__} does not have the generators of this state")
     gym_env.np_random.bit_generator.state = state["np_random"]
-    for generator, saved in zip(generators, state["transforms"]):
-        generator.set_state(saved)
+    for generator, generator_state in zip(generators, saved):
+        generator.set_state(generator_state)
 
 
 def env_shapes(env: EnvBase) -> dict:

@@ -13,7 +13,8 @@ its collecting policy gave each action, read from the batch (``tensor_keys.log_p
 ``"action_log_prob"`` a ``ProbabilisticActor(return_log_prob=True)`` writes), in place of the
 current pi's: a replay buffer is a mixture of past policies, and once the current pi is
 narrow it gives their actions log pi -> -inf, hence a large logit whatever f is. The expert
-half and the generator reward keep the current pi.
+half, the policy half's absorbing states (whose action D masks to 0) and the generator reward
+keep the current pi.
 
 Generator reward (section 3.2.3), chosen by ``generator_reward``:
     "airl":       log D - log(1 - D) = f - log pi                          (eq. 3.5-3.7)
@@ -34,6 +35,7 @@ from torchrl.modules import ProbabilisticActor
 
 from airl_torchrl.modules.discriminators import AIRLDiscriminator
 from airl_torchrl.objectives.adversarial import AdversarialLoss, _tup
+from airl_torchrl.transforms.absorbing import absorbing_indicator
 
 GENERATOR_REWARDS = ("airl", "reward_net")
 IMPLEMENTATIONS = {1: ("state_action", "airl"), 2: ("state", "airl"),
@@ -119,6 +121,11 @@ class AIRLLoss(AdversarialLoss):
             raise ValueError(f"AIRLLoss: the policy half's {self.tensor_keys.log_prob} must "
                              f"have one entry per transition, got shape "
                              f"{tuple(self._entry(policy, 'log_prob').shape)}")
+        obs_p, act_p = both[0][n_expert:], both[1][n_expert:]
+        if self.discriminator.absorbing:  # D reads (s_a, 0) at an absorbing state, whichever
+            # half it is in: score it as the expert half is scored, under the current pi
+            behaviour = torch.where(absorbing_indicator(obs_p), self.log_pi(obs_p, act_p),
+                                    behaviour)
         return torch.cat([self.log_pi(both[0][:n_expert], both[1][:n_expert]), behaviour])
 
     @torch.no_grad()
