@@ -20,6 +20,9 @@ NOT_SETTINGS = ("seeds", "threads", "run_dir", "overwrite", "resume", "smoke", "
                 "discriminator.compile", "env.device", "env.batched", "env.id", "transfer.env_id")
 # the thesis' own variants of its main setting, reported as such (not as options it did not have)
 THESIS_VARIANTS = {"transfer.random_start": "section 5.3.2"}
+# the options the thesis did not have that the quickstart's own config sets (docs/quickstart.md,
+# "Why two options the thesis did not have", measures each)
+QUICKSTART_OPTIONS = ("discriminator.behaviour_log_prob", "transfer.agent.obs_norm")
 BUDGETS = ("trainer.total_steps", "trainer.warmup_steps", "transfer.trainer.total_steps",
            "transfer.trainer.warmup_steps")
 
@@ -53,6 +56,13 @@ def _differences(cfg) -> list[tuple[str, object, object]]:
                 thesis.setdefault(k, thesis.get(k.replace("transfer.", "", 1)))
     return [(k, ours.get(k), thesis.get(k)) for k in sorted(set(ours) | set(thesis))
             if ours.get(k) != thesis.get(k) and k not in BUDGETS and not k.startswith(NOT_SETTINGS)]
+
+
+def why_line(options: list[str]) -> str:
+    """Where the reasons are, for the options among ``options`` that the quickstart sets."""
+    ours = [k for k in QUICKSTART_OPTIONS if any(o.startswith(f"{k}=") for o in options)]
+    return (f" The quickstart's config sets {' and '.join(ours)}: docs/quickstart.md says why."
+            if ours else "")
 
 
 def budget_line(cfg) -> str:
@@ -128,8 +138,9 @@ def run_quickstart(cfg) -> dict:
     wall = time.perf_counter() - t0
     options, variants = options_not_in_the_thesis(cfg), thesis_variants(cfg)
     settings = (f"{budget_line(cfg)}\nOptions the thesis did not have: "
-                + ("; ".join(options) if options else "none") + ".\nVariants the thesis ran "
-                "beside its main setting: " + ("; ".join(variants) if variants else "none") + ".")
+                + ("; ".join(options) if options else "none") + "." + why_line(options)
+                + "\nVariants the thesis ran beside its main setting: "
+                + ("; ".join(variants) if variants else "none") + ".")
     report = f"{table}\n\n{settings}\n\nTotal wall time: {wall:.0f} s. Plot: {plot}\n"
     own(run_dir / "results.md").write_text(report)
     print("\n" + report)

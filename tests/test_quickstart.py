@@ -21,7 +21,10 @@ def test_quickstart_smoke_writes_its_table_and_plot(tmp_path):
         assert row in report and row in out.stdout
     assert "| 400 |" in report  # the smoke budget reached both stages' env steps
     assert "Budget: imitation 400 env steps (200 random), transfer 400 (200 random)" in report
-    assert "Options the thesis did not have: none." in out.stdout
+    assert ("Options the thesis did not have: discriminator.behaviour_log_prob=True (thesis: "
+            "False); transfer.agent.obs_norm=expert (thesis: None). The quickstart's config sets "
+            "discriminator.behaviour_log_prob and transfer.agent.obs_norm: docs/quickstart.md "
+            "says why.") in out.stdout
     assert "Variants the thesis ran beside its main setting: none." in out.stdout
     png = run / "quickstart.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -49,7 +52,7 @@ def test_the_report_names_each_option_the_thesis_did_not_have():
     from airl_torchrl.cli import compose
     from airl_torchrl.configs import QuickstartRunConfig, parse_config
     from airl_torchrl.experiment import job_config
-    from airl_torchrl.quickstart import options_not_in_the_thesis, thesis_variants
+    from airl_torchrl.quickstart import options_not_in_the_thesis, thesis_variants, why_line
 
     def config(*overrides):  # a QuickstartRunConfig is a TransferRunConfig (plus smoke)
         return parse_config(QuickstartRunConfig, job_config(compose("quickstart", list(overrides))))
@@ -57,14 +60,21 @@ def test_the_report_names_each_option_the_thesis_did_not_have():
     def options(*overrides):
         return options_not_in_the_thesis(config(*overrides))
 
-    assert options("trainer.total_steps=999", "threads=1", "agent.fused_optimizer=false",
+    # the quickstart's config sets two (docs/quickstart.md); these overrides give the thesis'
+    thesis = ("discriminator.behaviour_log_prob=false", "transfer.agent.obs_norm=null")
+    assert options() == ["discriminator.behaviour_log_prob=True (thesis: False)",
+                         "transfer.agent.obs_norm=expert (thesis: None)"]
+    assert why_line(options()).startswith(" The quickstart's config sets "
+                                          "discriminator.behaviour_log_prob and transfer.agent.obs_norm")
+    assert options(*thesis, "trainer.total_steps=999", "threads=1", "agent.fused_optimizer=false",
                    "trainer.eval_every=100", "logger.wandb=false") == []
+    assert why_line(options(*thesis, "demos.start_prob=0.5")) == ""
     # a variant the thesis ran (5.3.2) is reported apart from the options it did not have
     assert thesis_variants(config()) == []
-    assert options("transfer.random_start=true") == []
+    assert options(*thesis, "transfer.random_start=true") == []
     assert thesis_variants(config("transfer.random_start=true")) == [
         "transfer.random_start=True (section 5.3.2)"]
-    assert options("discriminator.policy_window=5000", "+transfer.agent.lr=3e-4",
+    assert options(*thesis, "discriminator.policy_window=5000", "+transfer.agent.lr=3e-4",
                    "demos.start_prob=0.5", "discriminator.behaviour_log_prob=true") == [
         "demos.start_prob=0.5 (thesis: 0.0)", "discriminator.behaviour_log_prob=True (thesis: False)",
         "discriminator.policy_window=5000 (thesis: None)",

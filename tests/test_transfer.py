@@ -103,6 +103,31 @@ def test_reward_artifact_of_another_observation_shape_is_rejected(tmp_path):
                            reward_path("PointMazeLeft-v0"))
 
 
+def test_transfer_inputs_normalised_by_the_source_demonstrations(tmp_path):
+    """transfer.agent.obs_norm=expert (the quickstart's): the transfer SAC's inputs are
+    normalised by the states of the demonstrations r_psi was learned from (the target env has
+    none), the absorbing indicator passed unchanged; the imitation stage's agent is untouched."""
+    from airl_torchrl.configs import TransferRunConfig, parse_config
+    from airl_torchrl.imitation import expert_state_stats, load_expert_data
+    from airl_torchrl.modules import find_obs_norm
+
+    cfg = transfer_cfg(tmp_path, "+transfer.agent.obs_norm=expert")
+    trainer = build_transfer_run(cfg, 0, tmp_path / "t", reward_path("PointMazeLeft-v0"))
+    norm = find_obs_norm(trainer.agent.policy_eval)
+    parsed = parse_config(TransferRunConfig, cfg)
+    left = load_expert_data(parsed.demos, "PointMazeLeft-v0", True)
+    loc, scale = expert_state_stats(left, True)
+    torch.testing.assert_close(norm.loc, loc)
+    torch.testing.assert_close(norm.scale, scale)
+    assert norm.absorbing and loc[-1] == 0 and scale[-1] == 1
+    obs = left.data["observation"].float()
+    torch.testing.assert_close(loc[:2], obs[obs[:, -1] == 0][:, :2].mean(0))
+    right = load_expert_data(parsed.demos, "PointMazeRight-v0", True)  # not the target's states
+    assert not torch.allclose(expert_state_stats(right, True)[0], loc, atol=1e-3)
+    assert parsed.agent.obs_norm is None and parsed.stage().agent.obs_norm == "expert"
+    trainer.close()
+
+
 def test_transfer_config_traps_are_errors(tmp_path):
     from airl_torchrl.configs import TransferRunConfig, parse_config
 

@@ -13,7 +13,14 @@ trainer:
   warmup_steps: 3000
   eval_every: 2500
   save_buffer: false
+# two options the thesis did not have, both named in the report (docs/quickstart.md, why):
+# D's policy half scored with the log pi of the policy that collected each transition, and the
+# transfer SAC's inputs normalised by the source demonstrations' state mean and std
+discriminator:
+  behaviour_log_prob: true
 transfer:
+  agent:
+    obs_norm: expert
   trainer:
     total_steps: 30000
     warmup_steps: 3000
