@@ -36,6 +36,8 @@ from airl_torchrl.logger import RunLogger, wandb_logger
 from airl_torchrl.run_dir import own, prepare_run_dir
 from airl_torchrl.trainer import Trainer, TrainerConfig, seed_everything
 
+EVAL_SEED_OFFSET = 10_000  # a run's eval env is seeded with seed + this: other starts than training's
+
 
 def to_dict(cfg: Any) -> dict:
     try:
@@ -112,7 +114,7 @@ def build_run_parts(cfg: RunConfig, seed: int, run_dir: str | Path,
     seed_everything(seed)
     env = make_env(env_cfg.id, seed=seed, device=env_cfg.device, transforms=env_transforms,
                    num_envs=env_cfg.num_envs, batched=env_cfg.batched)
-    eval_env = make_env(env_cfg.id, seed=seed + 10_000, device=env_cfg.device,
+    eval_env = make_env(env_cfg.id, seed=seed + EVAL_SEED_OFFSET, device=env_cfg.device,
                         transforms=eval_env_transforms or env_transforms)
     agent = make_agent(eval_env, cfg.agent, device=env_cfg.device)
     config = {**as_dict(cfg), "seed": seed, "command": command_line()}

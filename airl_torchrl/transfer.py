@@ -136,6 +136,22 @@ def build_transfer_run(cfg: TransferRunConfig, seed: int, run_dir: Path, reward_
                                     "absorbing": absorbing})
 
 
+def policy_on_target(policy_path, target: str, absorbing: bool, seed: int, episodes: int,
+                     device=None) -> float:
+    """The imitation policy's true return on the target env, not retrained. On its own env
+    (seeded as the transfer run's eval env) and with torch's global stream forked: building the
+    actor draws from that stream, and the transfer run must train as it does without this row."""
+    from airl_torchrl.experiment import EVAL_SEED_OFFSET
+
+    env = make_env(target, seed=seed + EVAL_SEED_OFFSET, device=device,
+                   transforms=[AbsorbingState()] if absorbing else [])
+    try:
+        with torch.random.fork_rng():
+            return evaluate(env, load_policy(policy_path, env), episodes)["return"]
+    finally:
+        env.close()
+
+
 def run_transfer(cfg) -> dict:
     """Imitation stage (unless ``transfer.reward`` is given) then transfer stage, per seed."""
     from airl_torchrl.experiment import command_line, fit, job_config, run_seeds
@@ -158,10 +174,10 @@ def run_transfer(cfg) -> dict:
                        imitation_env_steps=int(final.get("step", cfg.trainer.total_steps)),
                        imitation_seconds=time.perf_counter() - t0)
         trainer = build_transfer_run(cfg, seed, seed_dir / "transfer", reward_path, policy_path)
-        if policy_path is not None:  # the imitation policy on the target env, not retrained
-            imitation = load_policy(policy_path, trainer.eval_env)
-            row["imitation_return_target"] = evaluate(trainer.eval_env, imitation,
-                                                      cfg.trainer.eval_episodes)["return"]
+        if policy_path is not None:
+            row["imitation_return_target"] = policy_on_target(
+                policy_path, target, trainer.checkpoint_meta["absorbing"], seed,
+                cfg.trainer.eval_episodes, cfg.env.device)
         t0 = time.perf_counter()
         final = fit(trainer, cfg.resume)
         # the transferred policy as an artifact (airl-torchrl evaluate --policy ...)

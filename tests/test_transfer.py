@@ -166,3 +166,27 @@ def test_random_start_draws_come_from_the_seed_not_from_what_ran_before(tmp_path
     first = start_steps("a", 0, draw_before=1)
     assert start_steps("b", 0, draw_before=2) == first
     assert start_steps("c", 1, draw_before=1) != first
+
+
+def test_the_imitation_policy_row_leaves_the_transfer_run_as_it_was(tmp_path):
+    """Evaluating the imitation policy on the target env (the report's "not retrained" row)
+    builds an actor, which draws from torch's global stream: the transfer must train the same
+    weights with and without that row."""
+    from airl_torchrl.agents import load_policy
+    from airl_torchrl.transfer import run_transfer
+
+    env = make_env("PointMazeRight-v0", transforms=[AbsorbingState()])
+    save_policy(tmp_path / "policy.pt", make_agent(env, AgentConfig(hidden=(32, 32))), "PointMazeLeft-v0", env)
+
+    def transferred(name, *policy):
+        summary = run_transfer(transfer_cfg(tmp_path / name, f"transfer.reward={reward_path('PointMazeLeft-v0')}",
+                                            *policy))
+        actor = load_policy(tmp_path / name / "seed_0" / "transfer" / "policy.pt", env)
+        return summary["seeds"][0], list(actor.parameters())
+
+    alone, weights_alone = transferred("alone")
+    with_row, weights = transferred("with_row", f"transfer.policy={tmp_path / 'policy.pt'}")
+    assert "imitation_return_target" in with_row and "imitation_return_target" not in alone
+    for a, b in zip(weights, weights_alone):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert with_row["transfer_return"] == alone["transfer_return"]
