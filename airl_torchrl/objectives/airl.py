@@ -124,9 +124,11 @@ class AIRLLoss(AdversarialLoss):
         obs_p, act_p = both[0][n_expert:], both[1][n_expert:]
         if self.discriminator.absorbing:  # D reads (s_a, 0) at an absorbing state, whichever
             # half it is in: score it as the expert half is scored, under the current pi
-            # (log pi of the whole half and a where: no data-dependent shapes for compile)
-            behaviour = torch.where(absorbing_indicator(obs_p), self.log_pi(obs_p, act_p),
-                                    behaviour)
+            # (log pi of the whole half and a where: no data-dependent shapes for compile;
+            # eager skips it for a half without absorbing rows, e.g. any env without terminals)
+            absorbing = absorbing_indicator(obs_p)
+            if torch.compiler.is_compiling() or absorbing.any():
+                behaviour = torch.where(absorbing, self.log_pi(obs_p, act_p), behaviour)
         return torch.cat([self.log_pi(both[0][:n_expert], both[1][:n_expert]), behaviour])
 
     @torch.no_grad()
