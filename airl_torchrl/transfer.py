@@ -70,6 +70,12 @@ def check_transfer_inputs(cfg: TransferRunConfig) -> None:
             check_same_actor(cfg.agent, stage.agent, "the imitation stage's policy (agent)")
 
 
+def indicator_transforms(absorbing: bool) -> list:
+    """The target env's transforms for a reward learned with absorbing states (a fresh one per
+    env): the indicator entry r_psi and the actor read."""
+    return [AbsorbingState()] if absorbing else []
+
+
 def imitation_stage(cfg: TransferRunConfig, seed: int, stage_dir: Path) -> tuple[Path, Path, dict]:
     from airl_torchrl.experiment import command_line, fit
 
@@ -91,7 +97,7 @@ def build_transfer_run(cfg: TransferRunConfig, seed: int, run_dir: Path, reward_
     target, device = t.env_id, cfg.env.device
     reward = load_reward_artifact(reward_path)
     absorbing = reward.metadata["absorbing"]
-    indicator = lambda i: [AbsorbingState()] if absorbing else []  # noqa: E731  (fresh per env)
+    indicator = lambda i: indicator_transforms(absorbing)  # noqa: E731  (fresh per env)
     # r_psi must fit the target env's observations (absorbing indicator included)
     check_reward_fits(reward, reward_path, make_env(target, transforms=indicator(0)))
     reward = reward.to(device)
@@ -144,7 +150,7 @@ def policy_on_target(policy_path, target: str, absorbing: bool, seed: int, episo
     from airl_torchrl.experiment import EVAL_SEED_OFFSET
 
     env = make_env(target, seed=seed + EVAL_SEED_OFFSET, device=device,
-                   transforms=[AbsorbingState()] if absorbing else [])
+                   transforms=indicator_transforms(absorbing))
     try:
         with torch.random.fork_rng():
             return evaluate(env, load_policy(policy_path, env), episodes)["return"]

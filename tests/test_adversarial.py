@@ -230,6 +230,23 @@ def test_behaviour_log_prob_scores_absorbing_policy_rows_as_expert_rows(actor):
     assert out["loss_discriminator"].item() == pytest.approx(expected.item(), rel=1e-5)
 
 
+
+def test_behaviour_log_prob_of_a_policy_half_without_absorbing_rows_is_the_stored_density(actor):
+    """With absorbing states on but none in the policy half, its log pi is the stored density
+    on every row (the eager update then skips the current pi's log pi of that half)."""
+    d = linear_airl(absorbing=True)
+    loss = AIRLLoss(d, actor, gp_weight=0.0, behaviour_log_prob=True)
+    rows = [[0.3, 0.1, 0.0], [0.1, 0.2, 0.0]]
+    e = transitions(rows, A, rows, [False, False])
+    p = transitions(rows, A, rows, [False, False])
+    p["action_log_prob"] = torch.tensor([5.0, -7.0])
+    out = loss(TensorDict({"expert": e, "policy": p}, []))
+    current = loss.logits(p)[:, 0]  # f - log pi under the current pi
+    log_pi = loss.log_pi(torch.tensor(rows), torch.tensor(A))[:, 0]
+    lp = current + log_pi - torch.tensor([5.0, -7.0])
+    expected = F.softplus(-loss.logits(e)[:, 0]).mean() + F.softplus(lp).mean()
+    assert out["loss_discriminator"].item() == pytest.approx(expected.item(), rel=1e-5)
+
 @pytest.mark.parametrize("impl", [1, 2, 3, 4])
 def test_generator_reward_variants(impl, actor):
     reward_input, generator_reward = IMPLEMENTATIONS[impl]
